@@ -7,15 +7,24 @@ finalise on exit).  Physical groups carry the names and numbers of
 
 from __future__ import annotations
 
+import math
 import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gmsh
+import meshio
+import numpy as np
+import shapely
 
+from cupflow import geometry
 from cupflow.errors import MeshError
 from cupflow.labels import SURFACES, VOLUMES
+
+if TYPE_CHECKING:
+    from cupflow.design import Design
 
 
 class Gmsh:
@@ -115,3 +124,257 @@ def ensure_dir(path: str | os.PathLike[str]) -> Path:
     p = Path(path)
     p.mkdir(parents=True, exist_ok=True)
     return p
+
+
+# Builders ---------------------------------------------------------------------------
+
+#: Douglas-Peucker tolerance (mm) used to thin the channel polygon before it becomes
+#: OCC lines.  0.01 mm keeps about 400 points and moves the band area by < 0.1 %.
+CHANNEL_SIMPLIFY_MM = 0.01
+
+
+def _check_sizes(h: float, h_channel: float | None) -> float:
+    for name, v in (("h", h), ("h_channel", h if h_channel is None else h_channel)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise MeshError(f"mesh size {name} = {v!r} must be a positive number of mm.")
+    return float(h if h_channel is None else h_channel)
+
+
+def _set_mesh_options(h: float, h_min: float) -> None:
+    opt = gmsh.option.setNumber
+    opt("Mesh.MeshSizeMax", h)
+    opt("Mesh.MeshSizeMin", h_min)
+    opt("Mesh.MeshSizeFromCurvature", 0)
+    opt("Mesh.MeshSizeExtendFromBoundary", 1)
+    opt("Mesh.ElementOrder", 1)
+    opt("Mesh.Algorithm", 6)  # Frontal-Delaunay surfaces
+    opt("Mesh.Algorithm3D", 1)  # Delaunay volumes
+    opt("Mesh.Optimize", 1)
+    opt("Mesh.OptimizeNetgen", 0)
+
+
+def _channel_loop(occ: Any, poly: Any, z: float) -> int:
+    """A closed OCC wire of lines through the polygon's exterior at height z."""
+    coords = np.asarray(poly.exterior.coords)[:-1, :2]  # drop the closing repeat
+    keep = np.r_[True, np.linalg.norm(np.diff(coords, axis=0), axis=1) > 1e-9]
+    coords = coords[keep]
+    if np.linalg.norm(coords[0] - coords[-1]) <= 1e-9:
+        coords = coords[:-1]
+    if len(coords) < 3:
+        raise MeshError(f"the channel polygon has {len(coords)} distinct points; it needs at least 3.")
+    pts = [occ.addPoint(float(x), float(y), z) for x, y in coords]
+    lines = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
+    return occ.addCurveLoop(lines)
+
+
+def _elliptic_cylinder(occ: Any, a: float, b: float, z0: float, height: float) -> int:
+    """Volume tag of the elliptic cylinder x^2/a^2 + y^2/b^2 <= 1, z0 <= z <= z0 + height."""
+    if a >= b:
+        curve = occ.addEllipse(0, 0, z0, a, b)
+    else:  # OCC wants the major radius first: build along x, then turn by 90 degrees
+        curve = occ.addEllipse(0, 0, z0, b, a)
+        occ.rotate([(1, curve)], 0, 0, 0, 0, 0, 1, math.pi / 2)
+    face = occ.addPlaneSurface([occ.addCurveLoop([curve])])
+    return _extruded_volume(occ, face, height)
+
+
+def _extruded_volume(occ: Any, face: int, height: float) -> int:
+    out = occ.extrude([(2, face)], 0, 0, height)
+    vols = [t for d, t in out if d == 3]
+    if len(vols) != 1:
+        raise MeshError(f"extruding face {face} gave {len(vols)} volumes, expected 1.")
+    return vols[0]
+
+
+def _generate(path: str | os.PathLike[str], h: float, t0: float) -> MeshInfo:
+    """Mesh the current model in 3D (first order), write ASCII MSH 2.2, count."""
+    gmsh.model.mesh.generate(3)
+    gmsh.model.mesh.optimize("")  # gmsh's tetrahedral optimiser (again, after generate)
+    if not gmsh.model.mesh.getElements(3)[0]:
+        raise MeshError("gmsh produced no tetrahedra.")
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    write_msh22(path)
+    seconds = time.perf_counter() - t0
+    nodes, tets, tris = mesh_counts()
+    volume = sum(
+        gmsh.model.occ.getMass(3, e)
+        for _, tag in gmsh.model.getPhysicalGroups(3)
+        for e in gmsh.model.getEntitiesForPhysicalGroup(3, tag)
+    )
+    return MeshInfo(
+        path=str(path),
+        h=h,
+        nodes=nodes,
+        tetrahedra=tets,
+        triangles=tris,
+        seconds=seconds,
+        group_areas=group_areas(),
+        volume=volume,
+    )
+
+
+def _classify_cup(surfaces: list[int], dims: Any) -> dict[str, list[int]]:
+    """Put every boundary surface of the cut body in a group by its bounding box."""
+    eps = 1e-6 * max(dims.a_body, dims.H)
+    groups: dict[str, list[int]] = {"base": [], "chamber": [], "channel": [], "free": []}
+    for s in surfaces:
+        x0, y0, z0, x1, y1, z1 = gmsh.model.getBoundingBox(2, s)
+        if z1 < eps:
+            groups["base"].append(s)
+        elif z0 > dims.z_channel_floor - eps and z1 < dims.z_channel_roof + eps:
+            groups["channel"].append(s)
+        elif z1 < dims.z_channel_floor - eps:
+            groups["chamber"].append(s)  # the ceiling (z = H4) and the seal wall's inside (0 <= z <= H4)
+        else:
+            groups["free"].append(s)
+    # Sanity: the chamber lies inside the chamber's footprint, the free surfaces reach the top or the outline
+    for s in groups["chamber"]:
+        x0, y0, z0, x1, y1, z1 = gmsh.model.getBoundingBox(2, s)
+        if max(abs(x0), abs(x1)) > dims.a * (1 + 1e-3) + eps or z1 > dims.z_channel_floor:
+            raise MeshError(f"surface {s} (bbox {x0:.3g}..{x1:.3g}, z {z0:.3g}..{z1:.3g}) is not a chamber wall.")
+    for name in groups:
+        if not groups[name]:
+            raise MeshError(f"no surface of the cut body was classified as {name!r}; the boolean cut went wrong.")
+    return groups
+
+
+def build_cup_mesh(
+    design: Design,
+    out_path: str | os.PathLike[str],
+    h: float = 1.0,
+    h_channel: float | None = None,
+    verbosity: int = 0,
+    simplify: float = CHANNEL_SIMPLIFY_MM,
+) -> MeshInfo:
+    """Mesh the rigid-substrate cup of ``design`` (MODEL.md section 3) into ``out_path``.
+
+    Body = elliptic cylinder (a_body, b_body, 0 <= z <= H) minus the chamber
+    (a, b, 0 <= z <= H4) minus the channel (the plan of
+    :func:`cupflow.geometry.channel_polygon`, thinned by ``simplify`` mm, extruded
+    from H4 + H3 by H2).  Surfaces are labelled base / chamber / channel / free,
+    the volume body.  ``h`` is the global element size, ``h_channel`` (default
+    ``h``) the size prescribed on the channel's corners (the polygon's own
+    segments, 0.05-1.7 mm long, also bound the size there).  First-order
+    tetrahedra, ASCII MSH 2.2.
+    """
+    hc = _check_sizes(h, h_channel)
+    dims = geometry.dimensions(design)
+    poly = geometry.channel_polygon(design)
+    if simplify > 0:
+        thin = poly.simplify(simplify, preserve_topology=True)
+        if isinstance(thin, shapely.Polygon) and thin.is_valid and not thin.is_empty:
+            poly = thin
+    t0 = time.perf_counter()
+    with Gmsh(f"cup_{design.label()}", verbosity=verbosity):
+        try:
+            occ = gmsh.model.occ
+            body = _elliptic_cylinder(occ, dims.a_body, dims.b_body, 0.0, dims.H)
+            chamber = _elliptic_cylinder(occ, dims.a, dims.b, 0.0, design.H4)
+            channel_face = occ.addPlaneSurface([_channel_loop(occ, poly, dims.z_channel_floor)])
+            channel = _extruded_volume(occ, channel_face, design.H2)
+            out, _ = occ.cut([(3, body)], [(3, chamber), (3, channel)])
+            occ.synchronize()
+            vols = [t for d, t in out if d == 3]
+            if len(vols) != 1:
+                raise MeshError(f"the boolean cut gave {len(vols)} volumes, expected one body.")
+            surfaces = [t for d, t in gmsh.model.getBoundary([(3, vols[0])], oriented=False) if d == 2]
+            groups = _classify_cup(surfaces, dims)
+            add_physical_groups(groups, {"body": vols})
+            _set_mesh_options(h, min(h, hc) / 20)
+            pts = gmsh.model.getBoundary([(2, s) for s in surfaces], combined=False, recursive=True)
+            gmsh.model.mesh.setSize(list(set(pts)), h)
+            if hc != h:
+                ch = gmsh.model.getBoundary([(2, s) for s in groups["channel"]], combined=False, recursive=True)
+                gmsh.model.mesh.setSize(list(set(ch)), hc)
+            return _generate(out_path, h, t0)
+        except MeshError:
+            raise
+        except Exception as err:  # gmsh raises a bare Exception carrying its last error
+            raise MeshError(f"gmsh failed on {design.label()} at h = {h:g} mm: {err}") from err
+
+
+def build_sphere_octant_mesh(
+    out_path: str | os.PathLike[str],
+    r_in: float,
+    r_out: float,
+    h: float,
+    verbosity: int = 0,
+) -> MeshInfo:
+    """One eighth (x, y, z >= 0) of a hollow sphere r_in <= r <= r_out, for the Lamé check.
+
+    Groups: inner surface ``chamber``, outer ``free``, the planes x = 0, y = 0,
+    z = 0 ``sym_x``, ``sym_y``, ``sym_z``, the volume ``body``.
+    """
+    _check_sizes(h, None)
+    if not (0 < r_in < r_out and math.isfinite(r_out)):
+        raise MeshError(f"radii r_in = {r_in!r}, r_out = {r_out!r} must satisfy 0 < r_in < r_out.")
+    t0 = time.perf_counter()
+    with Gmsh("sphere_octant", verbosity=verbosity):
+        try:
+            occ = gmsh.model.occ
+            half = math.pi / 2
+            outer = occ.addSphere(0, 0, 0, r_out, angle1=0.0, angle2=half, angle3=half)
+            inner = occ.addSphere(0, 0, 0, r_in, angle1=0.0, angle2=half, angle3=half)
+            out, _ = occ.cut([(3, outer)], [(3, inner)])
+            occ.synchronize()
+            vols = [t for d, t in out if d == 3]
+            if len(vols) != 1:
+                raise MeshError(f"the sphere octant cut gave {len(vols)} volumes, expected 1.")
+            surfaces = [t for d, t in gmsh.model.getBoundary([(3, vols[0])], oriented=False) if d == 2]
+            eps = 1e-6 * r_out
+            groups: dict[str, list[int]] = {k: [] for k in ("chamber", "free", "sym_x", "sym_y", "sym_z")}
+            for s in surfaces:
+                x0, y0, z0, x1, y1, z1 = gmsh.model.getBoundingBox(2, s)
+                if x1 < eps:
+                    groups["sym_x"].append(s)
+                elif y1 < eps:
+                    groups["sym_y"].append(s)
+                elif z1 < eps:
+                    groups["sym_z"].append(s)
+                elif max(x1, y1, z1) < 0.5 * (r_in + r_out):
+                    groups["chamber"].append(s)
+                else:
+                    groups["free"].append(s)
+            for name, tags in groups.items():
+                if len(tags) != 1:
+                    raise MeshError(f"the sphere octant has {len(tags)} surfaces classified {name!r}, expected 1.")
+            add_physical_groups(groups, {"body": vols})
+            _set_mesh_options(h, h / 20)
+            return _generate(out_path, h, t0)
+        except MeshError:
+            raise
+        except Exception as err:
+            raise MeshError(f"gmsh failed on the sphere octant ({r_in:g}, {r_out:g}) at h = {h:g} mm: {err}") from err
+
+
+# Independent checks from the written file -------------------------------------------
+
+
+def mesh_volume_and_areas(msh_path: str | os.PathLike[str]) -> tuple[float, dict[str, float]]:
+    """Volume of all tetrahedra and area of the triangles of each physical surface group.
+
+    Read back with meshio, independent of gmsh's CAD: the sum of
+    ``|det[b - a, c - a, d - a]| / 6`` and of ``|(b - a) x (c - a)| / 2`` per
+    ``gmsh:physical`` tag.  Tags without a name are keyed ``"tag<n>"``; unlabelled
+    triangles (tag 0) as ``"unlabelled"``.
+    """
+    try:
+        m = meshio.read(str(msh_path))
+    except Exception as err:
+        raise MeshError(f"meshio could not read {str(msh_path)!r}: {err}") from err
+    names = {int(v[0]): k for k, v in m.field_data.items() if int(v[1]) == 2}
+    phys = m.cell_data.get("gmsh:physical")
+    volume = 0.0
+    areas: dict[str, float] = {}
+    for i, block in enumerate(m.cells):
+        p = m.points[block.data]
+        if block.type == "tetra":
+            e1, e2, e3 = (p[:, k] - p[:, 0] for k in (1, 2, 3))
+            volume += float(np.abs(np.einsum("ij,ij->i", np.cross(e1, e2), e3)).sum() / 6)
+        elif block.type == "triangle":
+            a = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1) / 2
+            tags = np.zeros(len(a), dtype=int) if phys is None else np.asarray(phys[i], dtype=int)
+            for t in np.unique(tags):
+                key = "unlabelled" if t == 0 else names.get(int(t), f"tag{int(t)}")
+                areas[key] = areas.get(key, 0.0) + float(a[tags == t].sum())
+    return volume, areas

@@ -19,10 +19,6 @@ def _versions() -> str:
     return f"cupflow {__version__}, FreeFEM {ff}, gmsh {gmsh_version()}"
 
 
-class _VersionOption(click.Option):
-    pass
-
-
 def _print_version(ctx: click.Context, _param: click.Parameter, value: bool) -> None:
     if not value or ctx.resilient_parsing:
         return
@@ -43,9 +39,7 @@ def main() -> None:
 
 
 def _register() -> None:
-    from cupflow.cli import designs, doctor, solve  # noqa: F401
-
-    for mod in ("sweep", "results"):
+    for mod in ("designs", "solve", "doctor", "sweep", "results"):
         try:
             __import__(f"cupflow.cli.{mod}")
         except ModuleNotFoundError as err:

@@ -1,0 +1,73 @@
+# cupflow: `make` prints this help.  `make install test` and `make install demo`
+# are the README's two commands.
+
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+CUPFLOW := $(BIN)/cupflow
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+APT_PACKAGES := freefem++ libfreefem++ libfreefem++-dev libopenblas0-pthread \
+	libglu1-mesa libxcursor1 libxinerama1 libxft2 libxrender1 python3-venv
+JOBS ?= $(shell nproc)
+OUT ?= results
+
+.PHONY: help install system-deps venv test test-all lint demo paper-sample paper-rigid paper-soft figures benchmarks clean
+
+help:  ## show this help
+	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 16
+
+install: system-deps venv  ## install FreeFEM (apt) and cupflow with its dev tools (pip, in .venv)
+
+system-deps:  ## apt packages: FreeFEM, its plugins, OpenBLAS, gmsh's runtime libraries
+	$(SUDO) apt-get update -qq
+	DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $(APT_PACKAGES)
+
+venv:  ## the Python environment in .venv with cupflow installed (editable) and the dev extras
+	[ -x $(BIN)/python ] || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[dev]'
+
+test:  ## the default test suite (real FreeFEM on coarse meshes, < 10 min)
+	$(BIN)/python -m pytest -q
+
+test-all:  ## every test, the slow ones too
+	$(BIN)/python -m pytest -q -m ''
+
+lint:  ## ruff and mypy
+	$(BIN)/ruff check cupflow tests benchmarks
+	$(BIN)/ruff format --check cupflow tests benchmarks
+	$(BIN)/mypy cupflow
+
+demo:  ## a small default job: check the install, solve design1, sweep a 6-design sample, rank it
+	$(CUPFLOW) doctor
+	$(CUPFLOW) solve --preset design1 --loads 2,9,16
+	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/demo.h5 --sample 6 --seed 1 -j $(JOBS)
+	$(CUPFLOW) rank $(OUT)/demo.h5 --load 16 --top 5
+
+paper-sample:  ## stratified sample of 24 designs of the paper's study (linear), ranking and plots
+	mkdir -p $(OUT)
+	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-sample.h5 --sample 24 --seed 0 -j $(JOBS)
+	$(CUPFLOW) rank $(OUT)/paper-sample.h5 --load 16 --top 10
+	$(CUPFLOW) plot parallel $(OUT)/paper-sample.h5 -o $(OUT)/paper-sample-parallel.png
+	$(CUPFLOW) plot loads $(OUT)/paper-sample.h5 -o $(OUT)/paper-sample-loads.png
+	$(CUPFLOW) trends $(OUT)/paper-sample.h5
+
+paper-rigid:  ## all 1008 designs x 2, 9, 16 kPa on the rigid substrate
+	mkdir -p $(OUT)
+	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-rigid.h5 -j $(JOBS)
+	$(CUPFLOW) rank $(OUT)/paper-rigid.h5 --load 16 --top 10
+
+paper-soft:  ## the top designs of paper-rigid on the soft substrate
+	mkdir -p $(OUT)
+	$(CUPFLOW) sweep workflows/paper-soft.toml -o $(OUT)/paper-soft.h5 -j $(JOBS)
+
+figures:  ## the plots of the stored studies
+	$(CUPFLOW) plot parallel $(OUT)/paper-rigid.h5 -o $(OUT)/paper-rigid-parallel.png
+	$(CUPFLOW) plot loads $(OUT)/paper-rigid.h5 --designs design1,design2,design3 -o $(OUT)/paper-rigid-loads.png
+
+benchmarks:  ## speed and error figures (minutes)
+	$(BIN)/python benchmarks/solve_one.py
+
+clean:  ## remove build products and results
+	rm -rf build dist *.egg-info $(OUT) .pytest_cache .mypy_cache .ruff_cache

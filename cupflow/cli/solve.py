@@ -1,0 +1,97 @@
+"""``cupflow solve``: one design, its loads, one FreeFEM run."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import click
+
+from cupflow.cli import main
+from cupflow.cli.common import friendly, parse_loads
+from cupflow.design import PRESETS, Design, Substrate, preset
+from cupflow.errors import DesignError
+from cupflow.result import ELEMENTS, FIDELITIES, SOLVERS, Fidelity
+
+_PARAM_OPTIONS = ("R", "W", "H1", "H2", "H3", "H4", "N", "A", "L")
+
+
+def design_options(func):  # type: ignore[no-untyped-def]
+    """--preset plus one option per design parameter (overrides the preset)."""
+    for name in reversed(_PARAM_OPTIONS):
+        func = click.option(f"--{name}", name, type=float, default=None, help=f"Design parameter {name}.")(func)
+    func = click.option(
+        "--preset", "preset_name", default=None, metavar="NAME", help=f"A named design: {', '.join(PRESETS)}."
+    )(func)
+    return func
+
+
+def design_from_options(preset_name: str | None, params: dict[str, float | None]) -> Design:
+    given = {k: v for k, v in params.items() if v is not None}
+    if preset_name is not None:
+        base = preset(preset_name)
+        return dataclasses.replace(base, **given, name=base.name if not given else "") if given else base
+    missing = [k for k in ("R", "W", "H1", "H2", "H3", "H4") if k not in given]
+    if missing:
+        raise DesignError(
+            f"give --preset NAME ({', '.join(PRESETS)}) or every design parameter; missing: "
+            + ", ".join(f"--{m}" for m in missing)
+            + "."
+        )
+    return Design(**given)  # type: ignore[arg-type]
+
+
+@main.command()
+@design_options
+@click.option("--loads", default="2,9,16", show_default=True, help="Input pressures p_in in kPa, comma separated.")
+@click.option("--fidelity", type=click.Choice(FIDELITIES), default="linear", show_default=True)
+@click.option("--mesh-size", type=float, default=None, help="Element size in mm (default: the fidelity's production size).")
+@click.option("--channel-size", type=float, default=None, help="Element size on the channel walls in mm.")
+@click.option("--element", type=click.Choice(ELEMENTS), default="p2p1", show_default=True,
+              help="p2p1: Taylor-Hood mixed displacement-pressure; p2: plain P2 displacement.")
+@click.option("--solver", type=click.Choice(SOLVERS), default="mumps", show_default=True, help="Sparse direct solver.")
+@click.option("--substrate", type=click.Choice(["rigid", "soft"]), default="rigid", show_default=True)
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON list, one object per load.")
+@click.option("--keep", type=click.Path(file_okay=False), default=None,
+              help="Keep the .edp, mesh, log and VTU displacement fields in this folder.")
+@click.option("--templates", type=click.Path(file_okay=False, exists=True), default=None,
+              help="Folder of .edp templates overriding the packaged ones.")
+@click.option("--timeout", type=float, default=None, help="Give up on FreeFEM after this many seconds.")
+@friendly
+def solve(preset_name, R, W, H1, H2, H3, H4, N, A, L, loads, fidelity, mesh_size, channel_size, element, solver,  # type: ignore[no-untyped-def]
+          substrate, as_json, keep, templates, timeout) -> None:
+    """Solve one design at its loads and print p_in, dV, dP and F.
+
+    \b
+    Example:
+        cupflow solve --preset design1 --loads 2,9,16
+        cupflow solve --R 2.5 --W 1.3 --H1 1 --H2 4 --H3 1 --H4 1 --json
+        cupflow solve --preset design3 --mesh-size 0.8 --keep out/design3
+    """
+    design = design_from_options(
+        preset_name, {"R": R, "W": W, "H1": H1, "H2": H2, "H3": H3, "H4": H4, "N": N, "A": A, "L": L}
+    )
+    from cupflow.solve import solve as run_solve
+
+    fid_kwargs = {"name": fidelity, "element": element, "solver": solver, "channel_size": channel_size}
+    if mesh_size is not None:
+        fid_kwargs["mesh_size"] = mesh_size
+    fid = Fidelity(**fid_kwargs)
+    report = run_solve(
+        design, parse_loads(loads), fidelity=fid, substrate=Substrate(kind=substrate), keep=keep,
+        templates=templates, timeout=timeout,
+    )
+    if as_json:
+        click.echo(json.dumps([r.to_json() for r in report.results], indent=2))
+        return
+    m = report.mesh
+    click.echo(
+        f"{design.label()}: {fidelity} ({fid.element}, h = {fid.mesh_size:g} mm), "
+        f"{m.get('unknowns', '?')} unknowns, {report.timings.get('total_s', float('nan')):.1f} s"
+    )
+    click.echo(f"{'p_in kPa':>9} {'dV mm^3':>12} {'dP kPa':>12} {'F N':>10}  status")
+    for r in report.results:
+        if r.ok:
+            click.echo(f"{r.p_in_kPa:9g} {r.dV_mm3:12.5g} {r.dP_kPa:12.5g} {r.F_N:10.5g}  ok")
+        else:
+            click.echo(f"{r.p_in_kPa:9g} {'-':>12} {'-':>12} {'-':>10}  failed: {r.reason}")
