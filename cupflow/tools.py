@@ -222,9 +222,13 @@ def _smoke_test(ff: FreeFem) -> Check:
         except (OSError, subprocess.TimeoutExpired) as err:
             return Check("FreeFEM smoke test", False, str(err), APT_FIX)
     m = re.search(r"cupflow-smoke\s+(\S+)", proc.stdout)
-    ok = proc.returncode == 0 and m is not None and float(m.group(1)) > 0
+    value = m.group(1) if m else "nothing"
+    try:
+        ok = proc.returncode == 0 and float(value) > 0
+    except ValueError:
+        ok = False
     detail = (
-        f"plugins {', '.join(REQUIRED_PLUGINS)} load; a Poisson solve gives max u = {m.group(1)}"
+        f"plugins {', '.join(REQUIRED_PLUGINS)} load; a Poisson solve gives max u = {value}"
         if ok
         else f"exit {proc.returncode}: {(proc.stdout + proc.stderr).strip()[-400:]}"
     )

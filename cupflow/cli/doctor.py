@@ -11,7 +11,7 @@ from cupflow.cli import main
 def doctor() -> None:
     """Check the tools a solve needs and say how to fix what is missing.
 
-    Finds FreeFEM (``$CUPFLOW_FREEFEM`` or FreeFem++ on PATH), its version and
+    Finds FreeFEM ($CUPFLOW_FREEFEM or FreeFem++ on PATH), its version and
     plugin folder, the BLAS, gmsh, meshio and jinja2, then runs a tiny FreeFEM
     solve that loads every plugin the templates use.  Exits 1 if any check fails.
 
@@ -31,5 +31,5 @@ def doctor() -> None:
     failed = [c for c in checks if not c.ok]
     if failed:
         click.echo(f"{len(failed)} check(s) failed.", err=True)
-        raise SystemExit(1)
+        raise click.exceptions.Exit(1)
     click.echo("All checks passed.")

@@ -71,14 +71,15 @@ def solve(preset_name, R, W, H1, H2, H3, H4, N, A, L, loads, fidelity, mesh_size
     design = design_from_options(
         preset_name, {"R": R, "W": W, "H1": H1, "H2": H2, "H3": H3, "H4": H4, "N": N, "A": A, "L": L}
     )
-    from cupflow.solve import solve as run_solve
-
+    load_values = parse_loads(loads)
     fid_kwargs = {"name": fidelity, "element": element, "solver": solver, "channel_size": channel_size}
     if mesh_size is not None:
         fid_kwargs["mesh_size"] = mesh_size
     fid = Fidelity(**fid_kwargs)
+    from cupflow.solve import solve as run_solve
+
     report = run_solve(
-        design, parse_loads(loads), fidelity=fid, substrate=Substrate(kind=substrate), keep=keep,
+        design, load_values, fidelity=fid, substrate=Substrate(kind=substrate), keep=keep,
         templates=templates, timeout=timeout,
     )
     if as_json:

@@ -1,0 +1,83 @@
+"""Time one solve of each preset: mesh counts, time split and peak memory.
+
+    python benchmarks/solve_one.py [--fidelity linear,hyperelastic] [--mesh-size 1.0] [--loads 2,9,16]
+
+Prints one row per preset and fidelity.  Figures go to docs/performance.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+
+from cupflow import PRESETS, Fidelity
+from cupflow.solve import solve
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--fidelity", default="linear", help="comma separated: linear,hyperelastic")
+    ap.add_argument("--mesh-size", type=float, default=None, help="mm (default: each fidelity's production size)")
+    ap.add_argument("--loads", default="2,9,16")
+    ap.add_argument("--presets", default=",".join(PRESETS))
+    ap.add_argument("--json", action="store_true", help="print JSON rows instead of a table")
+    args = ap.parse_args(argv)
+    loads = [float(v) for v in args.loads.split(",")]
+    rows = []
+    for fid_name in args.fidelity.split(","):
+        for name in args.presets.split(","):
+            kw = {"name": fid_name}
+            if args.mesh_size is not None:
+                kw["mesh_size"] = args.mesh_size
+            fid = Fidelity(**kw)
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                rep = solve(PRESETS[name], loads, fidelity=fid, workdir=tmp)
+                wall = time.perf_counter() - t0
+            t = rep.timings
+            rows.append(
+                {
+                    "preset": name,
+                    "fidelity": fid_name,
+                    "h_mm": fid.mesh_size,
+                    "nodes": rep.mesh.get("nodes"),
+                    "tetrahedra": rep.mesh.get("tetrahedra"),
+                    "unknowns": rep.mesh.get("unknowns"),
+                    "mesh_s": t.get("mesh_s"),
+                    "assembly_s": t.get("assembly_s"),
+                    "factor_s": t.get("factor_s"),
+                    "solve_s": t.get("solve_s"),
+                    "total_s": wall,
+                    "peak_MB": rep.peak_memory_MB,
+                    "F_N": [r.F_N for r in rep.results],
+                    "status": [r.status for r in rep.results],
+                }
+            )
+            if not args.json:
+                r = rows[-1]
+                print(
+                    f"{name:8s} {fid_name:12s} h={r['h_mm']:<4g} nodes={r['nodes']} tets={r['tetrahedra']} "
+                    f"unknowns={r['unknowns']} mesh={_s(r['mesh_s'])} assembly={_s(r['assembly_s'])} "
+                    f"factor={_s(r['factor_s'])} solves={_s(r['solve_s'])} total={_s(r['total_s'])} "
+                    f"peak={r['peak_MB'] or float('nan'):.0f} MB  F={', '.join(_f(v) for v in r['F_N'])} N",
+                    flush=True,
+                )
+    if args.json:
+        json.dump(rows, sys.stdout, indent=2)
+        print()
+    return 0
+
+
+def _s(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f}s"
+
+
+def _f(v: float | None) -> str:
+    return "failed" if v is None else f"{v:.4f}"
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,171 @@
+"""The linear solve with the real FreeFEM on coarse meshes.
+
+Checked against closed forms (Lamé's thick sphere, Boyle's law), never
+against numbers copied from cupflow's own output.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from scipy.optimize import brentq
+
+from cupflow.design import preset
+from cupflow.errors import SolveError
+from cupflow.mesh import build_sphere_octant_mesh
+from cupflow.result import P0_KPA, Fidelity, attachment_force, boyle_dP
+from cupflow.solve import MU_KPA, NU, coupled_dP, solve, solve_cases, solve_mesh
+
+R_IN, R_OUT = 5.0, 10.0
+
+
+def lame_cavity_dV(r_in: float, r_out: float, mu: float = MU_KPA, nu: float = NU) -> float:
+    """Volume change of a thick sphere's cavity per unit inner pressure (mm^3/kPa)."""
+    E = 2 * mu * (1 + nu)
+    u = r_in**3 / (E * (r_out**3 - r_in**3)) * ((1 - 2 * nu) * r_in + (1 + nu) * r_out**3 / (2 * r_in**2))
+    return 4 * math.pi * r_in**2 * u
+
+
+@pytest.fixture(scope="module")
+def sphere_mesh(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sphere")
+    return {h: build_sphere_octant_mesh(folder / f"octant_{h:g}.msh", R_IN, R_OUT, h).path for h in (0.7, 1.0)}
+
+
+def _sphere_b(report) -> float:
+    (r,) = report.results
+    assert r.ok, r.reason
+    return 8 * r.extras["b_mm3_per_kPa"]
+
+
+def test_sphere_matches_lame(sphere_mesh, tmp_path):
+    report = solve_mesh(sphere_mesh[0.7], [1.0], V0=1e6, area=1.0, workdir=tmp_path / "work dir with spaces")
+    dV = _sphere_b(report)
+    exact = lame_cavity_dV(R_IN, R_OUT)
+    # about -0.7 % at h = 0.7: the faceted sphere is smaller than the true one
+    assert dV == pytest.approx(exact, rel=0.01)
+    # the same closed form on the mesh's own radii (spheres of the mesh's volumes):
+    # what is left is the finite-element error, about 0.01 %
+    v_cav = 8 * report.mesh["chamber_volume_mesh"]
+    v_out = v_cav + 8 * report.mesh["body_volume_mesh"]
+    a_eff = (3 * v_cav / (4 * math.pi)) ** (1 / 3)
+    b_eff = (3 * v_out / (4 * math.pi)) ** (1 / 3)
+    assert dV == pytest.approx(lame_cavity_dV(a_eff, b_eff), rel=1e-3)
+    # no channel in this mesh: its case is empty, not a failure
+    assert report.results[0].extras["a_mm3_per_kPa"] == 0.0
+    # the labels all arrived: chamber = octant of the inner sphere, three symmetry quarter-annuli
+    areas = report.mesh["areas"]
+    assert areas["3"] == pytest.approx(4 * math.pi * R_IN**2 / 8, rel=0.01)
+    for lab in ("5", "6", "7"):
+        assert areas[lab] == pytest.approx(math.pi * (R_OUT**2 - R_IN**2) / 4, rel=0.01)
+
+
+def test_sphere_p2_and_p2p1_agree(sphere_mesh):
+    mixed = _sphere_b(solve_mesh(sphere_mesh[1.0], [1.0], V0=1e6, area=1.0, fidelity=Fidelity(element="p2p1")))
+    plain = _sphere_b(solve_mesh(sphere_mesh[1.0], [1.0], V0=1e6, area=1.0, fidelity=Fidelity(element="p2")))
+    assert plain == pytest.approx(mixed, rel=0.03)
+    assert plain < mixed  # plain P2 is the stiffer of the two at nu = 0.49
+
+
+def test_sphere_umfpack64_gives_the_mumps_answer(sphere_mesh):
+    a = _sphere_b(solve_mesh(sphere_mesh[1.0], [1.0], V0=1e6, area=1.0, fidelity=Fidelity(solver="mumps")))
+    b = _sphere_b(solve_mesh(sphere_mesh[1.0], [1.0], V0=1e6, area=1.0, fidelity=Fidelity(solver="umfpack64")))
+    assert b == pytest.approx(a, rel=1e-9)
+
+
+@pytest.fixture(scope="module")
+def design1_report(tmp_path_factory):
+    keep = tmp_path_factory.mktemp("keep") / "kept files"
+    return solve(preset("design1"), [2.0, 9.0, 16.0], fidelity=Fidelity(mesh_size=2.0), keep=keep), keep
+
+
+def test_design1_coarse(design1_report):
+    report, _ = design1_report
+    d = preset("design1")
+    assert len(report.results) == 3
+    for r in report.results:
+        assert r.ok, r.reason
+        assert all(math.isfinite(v) for v in (r.dV_mm3, r.dP_kPa, r.F_N))
+        # Boyle's law holds with the structure's dV
+        assert r.dP_kPa == pytest.approx(boyle_dP(r.dV_mm3, d.V0), rel=1e-9, abs=1e-15)
+        assert (r.dP_kPa + P0_KPA) * (d.V0 + r.dV_mm3) == pytest.approx(P0_KPA * d.V0, rel=1e-12)
+        assert r.F_N == pytest.approx(attachment_force(r.dP_kPa, d.A), rel=1e-12)
+        assert r.residual < 1e-8
+        assert r.V0_mm3 == d.V0
+    assert report.mesh["unknowns"] > 0 and report.mesh["tetrahedra"] > 0
+    for key in ("mesh_s", "assembly_s", "factor_s", "solve_s", "freefem_s", "total_s"):
+        assert report.timings[key] >= 0
+    assert report.peak_memory_MB and report.peak_memory_MB > 10
+    assert report.freefem_version
+    # the chamber volume measured on the mesh is within a fraction of a percent of A * H4
+    assert report.mesh["chamber_volume_mesh"] == pytest.approx(d.V0, rel=5e-3)
+
+
+def test_design1_keep_writes_files(design1_report):
+    import meshio
+
+    _, keep = design1_report
+    for name in ("script.edp", "mesh.msh", "freefem.log", "result.txt", "displacement_p16.vtu"):
+        assert (keep / name).is_file(), name
+    m = meshio.read(keep / "displacement_p16.vtu")
+    assert m.point_data["displacement"].shape == (len(m.points), 3)
+
+
+def _root_by_bisection(p, a, b, V0):
+    """dP from Boyle and the structure, found by bracketing (independent of coupled_dP)."""
+
+    def g(dP):
+        return dP - boyle_dP(p * a + b * dP, V0)
+
+    lo = -P0_KPA if b == 0 else max(-P0_KPA, -(V0 + p * a) / b)  # gas volume and pressure > 0 above lo
+    lo += 1e-9 * abs(lo)
+    return brentq(g, lo, P0_KPA, xtol=1e-15, rtol=1e-15)
+
+
+@pytest.mark.parametrize("p", [2.0, 9.0, 16.0])
+@pytest.mark.parametrize(("a", "b"), [(5.4, 216.0), (-3.0, 50.0), (0.5, 1e-9), (2.0, 0.0), (10.0, 2000.0)])
+def test_coupled_dP_is_the_physical_root(p, a, b):
+    V0 = 490.87
+    dP = coupled_dP(p, a, b, V0)
+    dV = p * a + b * dP
+    assert (dP + P0_KPA) * (V0 + dV) == pytest.approx(P0_KPA * V0, rel=1e-13)
+    assert dP == pytest.approx(_root_by_bisection(p, a, b, V0), rel=1e-10, abs=1e-14)
+
+
+def test_coupled_dP_without_chamber_compliance_is_rigid_boyle():
+    V0, p, a = 490.87, 16.0, 5.0
+    assert coupled_dP(p, a, 0.0, V0) == pytest.approx(boyle_dP(p * a, V0), rel=1e-14)
+
+
+def test_broken_template_raises_with_log(sphere_mesh, tmp_path):
+    broken = tmp_path / "my templates"
+    broken.mkdir()
+    (broken / "linear.edp").write_text(
+        '{% extends "base.edp" %}\n{% block material %}\nreal mu = undefinedThing + ;\n{% endblock %}\n'
+    )
+    with pytest.raises(SolveError) as exc:
+        solve_mesh(
+            sphere_mesh[1.0], [1.0], V0=1e6, area=1.0, templates=broken, keep=tmp_path / "kept", workdir=tmp_path / "w"
+        )
+    msg = str(exc.value)
+    assert "exited with code 1" in msg
+    assert "freefem.log" in msg and str(tmp_path / "kept") in msg
+    assert "Compile error" in msg or "Error" in msg  # the log's last lines are quoted
+    assert (tmp_path / "kept" / "freefem.log").is_file()
+
+
+def test_solve_cases_returns_failed_results(tmp_path):
+    broken = tmp_path / "tpl"
+    broken.mkdir()
+    (broken / "linear.edp").write_text('{% extends "base.edp" %}\n{% block loads %}\nexit(7);\n{% endblock %}\n')
+    report = solve_cases(
+        preset("design1"), [2.0, 16.0], fidelity=Fidelity(mesh_size=3.0), templates=broken, workdir=tmp_path / "w"
+    )
+    assert [r.status for r in report.results] == ["failed", "failed"]
+    assert "exited with code 7" in report.results[0].reason
+
+
+def test_timeout_kills_freefem(sphere_mesh, tmp_path):
+    with pytest.raises(SolveError, match="did not finish within"):
+        solve_mesh(sphere_mesh[0.7], [1.0], V0=1e6, area=1.0, timeout=0.05, workdir=tmp_path)
