@@ -7,6 +7,9 @@ finalise on exit).  Physical groups carry the names and numbers of
 
 from __future__ import annotations
 
+import contextlib
+import io
+import itertools
 import math
 import os
 import time
@@ -96,19 +99,25 @@ def write_msh22(path: str | os.PathLike[str]) -> None:
 
 
 def mesh_counts() -> tuple[int, int, int]:
-    """Nodes, tetrahedra and triangles of the current (first-order) mesh."""
-    node_tags, _, _ = gmsh.model.mesh.getNodes()
+    """Nodes, tetrahedra and triangles of the current (first-order) mesh.
+
+    Nodes are those the labelled elements use (what the written file holds):
+    gmsh's node list can keep nodes the optimisers left unused.
+    """
+    used: set[int] = set()
     tets = 0
     tris = 0
     for dim, tag in gmsh.model.getPhysicalGroups():
         for ent in gmsh.model.getEntitiesForPhysicalGroup(dim, tag):
-            types, elem_tags, _ = gmsh.model.mesh.getElements(dim, ent)
+            _types, elem_tags, elem_nodes = gmsh.model.mesh.getElements(dim, ent)
             n = sum(len(t) for t in elem_tags)
+            for nodes in elem_nodes:
+                used.update(np.asarray(nodes).tolist())
             if dim == 3:
                 tets += n
             elif dim == 2:
                 tris += n
-    return len(node_tags), tets, tris
+    return len(used), tets, tris
 
 
 def group_areas() -> dict[str, float]:
@@ -128,8 +137,9 @@ def ensure_dir(path: str | os.PathLike[str]) -> Path:
 
 # Builders ---------------------------------------------------------------------------
 
-#: Douglas-Peucker tolerance (mm) used to thin the channel polygon before it becomes
-#: OCC lines.  0.01 mm keeps about 400 points and moves the band area by < 0.1 %.
+#: Douglas-Peucker tolerance (mm) used to thin the channel polygon (about 5900
+#: points) before it becomes OCC curves: 0.01 mm keeps about 400 points and
+#: removes the buffer's sub-0.01 mm notches and needles at the inner fold.
 CHANNEL_SIMPLIFY_MM = 0.01
 
 
@@ -140,7 +150,7 @@ def _check_sizes(h: float, h_channel: float | None) -> float:
     return float(h if h_channel is None else h_channel)
 
 
-def _set_mesh_options(h: float, h_min: float) -> None:
+def _set_mesh_options(h: float, h_min: float, netgen: bool) -> None:
     opt = gmsh.option.setNumber
     opt("Mesh.MeshSizeMax", h)
     opt("Mesh.MeshSizeMin", h_min)
@@ -150,21 +160,112 @@ def _set_mesh_options(h: float, h_min: float) -> None:
     opt("Mesh.Algorithm", 6)  # Frontal-Delaunay surfaces
     opt("Mesh.Algorithm3D", 1)  # Delaunay volumes
     opt("Mesh.Optimize", 1)
-    opt("Mesh.OptimizeNetgen", 0)
+    opt("Mesh.OptimizeNetgen", 1 if netgen else 0)
 
 
-def _channel_loop(occ: Any, poly: Any, z: float) -> int:
-    """A closed OCC wire of lines through the polygon's exterior at height z."""
-    coords = np.asarray(poly.exterior.coords)[:-1, :2]  # drop the closing repeat
+def _ring_coords(poly: Any) -> np.ndarray:
+    """The polygon's exterior as distinct points, no closing repeat, no duplicates."""
+    coords = np.asarray(poly.exterior.coords)[:-1, :2]
     keep = np.r_[True, np.linalg.norm(np.diff(coords, axis=0), axis=1) > 1e-9]
     coords = coords[keep]
-    if np.linalg.norm(coords[0] - coords[-1]) <= 1e-9:
+    if len(coords) > 1 and np.linalg.norm(coords[0] - coords[-1]) <= 1e-9:
         coords = coords[:-1]
     if len(coords) < 3:
         raise MeshError(f"the channel polygon has {len(coords)} distinct points; it needs at least 3.")
-    pts = [occ.addPoint(float(x), float(y), z) for x, y in coords]
-    lines = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
-    return occ.addCurveLoop(lines)
+    return coords
+
+
+def _corners(coords: np.ndarray, angle_deg: float) -> np.ndarray:
+    """Indices of the ring's vertices where the boundary turns by more than angle_deg."""
+    out_edge = np.roll(coords, -1, axis=0) - coords
+    in_edge = np.roll(out_edge, 1, axis=0)
+    cross = in_edge[:, 0] * out_edge[:, 1] - in_edge[:, 1] * out_edge[:, 0]
+    turn = np.arctan2(cross, np.einsum("ij,ij->i", in_edge, out_edge))
+    return np.nonzero(np.abs(turn) > math.radians(angle_deg))[0]
+
+
+#: A vertex of the thinned channel outline turning by more than this is a corner
+#: where the splines break (the flat caps' corners turn by 90 degrees; breaking a
+#: smooth stretch at a sharp bend costs nothing).
+CORNER_DEG = 20.0
+
+#: Thinned polygon segments per spline.
+SPLINE_SEGMENTS = 16
+
+
+def _outline_stretches(dense: Any, simplify: float) -> list[np.ndarray]:
+    """The outline thinned by Douglas-Peucker, cut into stretches at its corners.
+
+    Thinning the whole ring also removes the notches and needles (0.0003-0.01 mm)
+    that the buffer leaves where the inner offset folds (R >= 1.5, MODEL.md
+    section 8).
+    """
+    poly = dense
+    if simplify > 0:
+        thin = dense.simplify(simplify, preserve_topology=True)
+        if not (isinstance(thin, shapely.Polygon) and thin.is_valid and not thin.is_empty):
+            raise MeshError(
+                f"thinning the channel polygon by {simplify:g} mm made it invalid; use a smaller tolerance."
+            )
+        poly = thin
+    c = _ring_coords(poly)
+    n = len(c)
+    corners = list(_corners(c, CORNER_DEG)) or [0]
+    stretches = []
+    for k, i0 in enumerate(corners):
+        i1 = corners[(k + 1) % len(corners)]
+        idx = [i % n for i in range(i0, i1 + 1 if i1 > i0 else i1 + n + 1)]
+        stretches.append(c[idx])
+    return stretches
+
+
+def _channel_loop(occ: Any, dense: Any, z: float, curves: str, simplify: float) -> int:
+    """A closed OCC wire around the channel polygon at height z.
+
+    ``curves="spline"``: interpolating splines through the thinned points, broken
+    at the corners and every :data:`SPLINE_SEGMENTS` points (few faces: a fast
+    boolean, and element sizes set by h, not by the polygon); a spline that
+    strays from the polygon by more than twice ``simplify`` is replaced by its
+    lines.  ``"polyline"``: one line per thinned segment.
+    """
+    if curves not in ("spline", "polyline"):
+        raise MeshError(f"channel curves {curves!r} are unknown; pick 'spline' or 'polyline'.")
+    stretches = _outline_stretches(dense, simplify)
+    dense_ring = shapely.LinearRing(_ring_coords(dense))
+    first = occ.addPoint(float(stretches[0][0, 0]), float(stretches[0][0, 1]), z)
+    start = first
+    loop: list[int] = []
+    for k, pts in enumerate(stretches):
+        tags = [start] + [occ.addPoint(float(x), float(y), z) for x, y in pts[1:-1]]
+        last = len(stretches) - 1
+        tags.append(first if k == last else occ.addPoint(float(pts[-1, 0]), float(pts[-1, 1]), z))
+        start = tags[-1]
+        if curves == "polyline":
+            loop += [occ.addLine(p, q) for p, q in itertools.pairwise(tags)]
+            continue
+        chunks = max(1, math.ceil((len(tags) - 1) / SPLINE_SEGMENTS))
+        cuts = np.linspace(0, len(tags) - 1, chunks + 1).round().astype(int)
+        for j0, j1 in itertools.pairwise(cuts):
+            sub = tags[j0 : j1 + 1]
+            if len(sub) == 2:
+                loop.append(occ.addLine(*sub))
+                continue
+            spline = occ.addSpline(sub)
+            if _stray(occ, spline, dense_ring) > 2 * simplify + 1e-3:
+                occ.remove([(1, spline)])
+                loop += [occ.addLine(p, q) for p, q in itertools.pairwise(sub)]
+            else:
+                loop.append(spline)
+    return occ.addCurveLoop(loop)
+
+
+def _stray(occ: Any, curve: int, ring: Any, samples: int = 64) -> float:
+    """Largest distance (mm) from sample points of an OCC curve to a shapely ring."""
+    occ.synchronize()
+    lo, hi = gmsh.model.getParametrizationBounds(1, curve)
+    u = np.linspace(lo[0], hi[0], samples)
+    xyz = np.asarray(gmsh.model.getValue(1, curve, u)).reshape(-1, 3)
+    return float(shapely.distance(shapely.points(xyz[:, :2]), ring).max())
 
 
 def _elliptic_cylinder(occ: Any, a: float, b: float, z0: float, height: float) -> int:
@@ -188,8 +289,7 @@ def _extruded_volume(occ: Any, face: int, height: float) -> int:
 
 def _generate(path: str | os.PathLike[str], h: float, t0: float) -> MeshInfo:
     """Mesh the current model in 3D (first order), write ASCII MSH 2.2, count."""
-    gmsh.model.mesh.generate(3)
-    gmsh.model.mesh.optimize("")  # gmsh's tetrahedral optimiser (again, after generate)
+    gmsh.model.mesh.generate(3)  # optimised as the Mesh.Optimize* options say
     if not gmsh.model.mesh.getElements(3)[0]:
         raise MeshError("gmsh produced no tetrahedra.")
     Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -218,7 +318,7 @@ def _classify_cup(surfaces: list[int], dims: Any) -> dict[str, list[int]]:
     eps = 1e-6 * max(dims.a_body, dims.H)
     groups: dict[str, list[int]] = {"base": [], "chamber": [], "channel": [], "free": []}
     for s in surfaces:
-        x0, y0, z0, x1, y1, z1 = gmsh.model.getBoundingBox(2, s)
+        _x0, _y0, z0, _x1, _y1, z1 = gmsh.model.getBoundingBox(2, s)
         if z1 < eps:
             groups["base"].append(s)
         elif z0 > dims.z_channel_floor - eps and z1 < dims.z_channel_roof + eps:
@@ -227,11 +327,15 @@ def _classify_cup(surfaces: list[int], dims: Any) -> dict[str, list[int]]:
             groups["chamber"].append(s)  # the ceiling (z = H4) and the seal wall's inside (0 <= z <= H4)
         else:
             groups["free"].append(s)
-    # Sanity: the chamber lies inside the chamber's footprint, the free surfaces reach the top or the outline
+    # Sanity: the chamber walls lie within the chamber's footprint, the free surfaces reach the top
     for s in groups["chamber"]:
-        x0, y0, z0, x1, y1, z1 = gmsh.model.getBoundingBox(2, s)
-        if max(abs(x0), abs(x1)) > dims.a * (1 + 1e-3) + eps or z1 > dims.z_channel_floor:
-            raise MeshError(f"surface {s} (bbox {x0:.3g}..{x1:.3g}, z {z0:.3g}..{z1:.3g}) is not a chamber wall.")
+        x0, _y0, z0, x1, _y1, z1 = gmsh.model.getBoundingBox(2, s)
+        if max(abs(x0), abs(x1)) > dims.a * (1 + 1e-3) + eps:
+            raise MeshError(f"surface {s} (x {x0:.3g}..{x1:.3g}, z {z0:.3g}..{z1:.3g}) is not a chamber wall.")
+    for s in groups["free"]:
+        _x0, _y0, z0, _x1, _y1, z1 = gmsh.model.getBoundingBox(2, s)
+        if z1 < dims.H - eps:
+            raise MeshError(f"surface {s} (z {z0:.3g}..{z1:.3g}) is neither the top nor the outer side.")
     for name in groups:
         if not groups[name]:
             raise MeshError(f"no surface of the cut body was classified as {name!r}; the boolean cut went wrong.")
@@ -245,6 +349,9 @@ def build_cup_mesh(
     h_channel: float | None = None,
     verbosity: int = 0,
     simplify: float = CHANNEL_SIMPLIFY_MM,
+    curves: str = "spline",
+    netgen: bool = True,
+    threads: int = 1,
 ) -> MeshInfo:
     """Mesh the rigid-substrate cup of ``design`` (MODEL.md section 3) into ``out_path``.
 
@@ -252,25 +359,33 @@ def build_cup_mesh(
     (a, b, 0 <= z <= H4) minus the channel (the plan of
     :func:`cupflow.geometry.channel_polygon`, thinned by ``simplify`` mm, extruded
     from H4 + H3 by H2).  Surfaces are labelled base / chamber / channel / free,
-    the volume body.  ``h`` is the global element size, ``h_channel`` (default
-    ``h``) the size prescribed on the channel's corners (the polygon's own
-    segments, 0.05-1.7 mm long, also bound the size there).  First-order
-    tetrahedra, ASCII MSH 2.2.
+    the volume body.  ``h`` is the global (largest) element size, ``h_channel``
+    (default ``h``, at most ``h`` in effect) the size on the channel's walls.  The channel's outline is made of
+    splines between its corners (``curves="spline"``) or of the polygon's
+    segments (``"polyline"``: 0.05-1.7 mm long, they bound the element size
+    there, the boolean is slower and the tetrahedra poorer).  First-order
+    tetrahedra, optimised by gmsh and (``netgen=True``, about twice the time)
+    by Netgen's optimiser, ASCII MSH 2.2.  ``seconds`` is the wall time of the
+    whole build (CAD, boolean, meshing, writing).
     """
     hc = _check_sizes(h, h_channel)
     dims = geometry.dimensions(design)
-    poly = geometry.channel_polygon(design)
-    if simplify > 0:
-        thin = poly.simplify(simplify, preserve_topology=True)
-        if isinstance(thin, shapely.Polygon) and thin.is_valid and not thin.is_empty:
-            poly = thin
+    dense = geometry.channel_polygon(design)
     t0 = time.perf_counter()
-    with Gmsh(f"cup_{design.label()}", verbosity=verbosity):
+    with Gmsh(f"cup_{design.label()}", verbosity=verbosity, threads=threads):
         try:
             occ = gmsh.model.occ
+            gmsh.option.setNumber("Geometry.OCCParallel", 1 if threads > 1 else 0)
             body = _elliptic_cylinder(occ, dims.a_body, dims.b_body, 0.0, dims.H)
             chamber = _elliptic_cylinder(occ, dims.a, dims.b, 0.0, design.H4)
-            channel_face = occ.addPlaneSurface([_channel_loop(occ, poly, dims.z_channel_floor)])
+            channel_face = occ.addPlaneSurface([_channel_loop(occ, dense, dims.z_channel_floor, curves, simplify)])
+            occ.synchronize()
+            plan = occ.getMass(2, channel_face)
+            if abs(plan - dense.area) > 2e-3 * dense.area:
+                raise MeshError(
+                    f"the channel's OCC face has area {plan:.4f} mm^2 but its polygon {dense.area:.4f} mm^2: "
+                    f"the {curves} outline is wrong; try curves='polyline'."
+                )
             channel = _extruded_volume(occ, channel_face, design.H2)
             out, _ = occ.cut([(3, body)], [(3, chamber), (3, channel)])
             occ.synchronize()
@@ -280,7 +395,7 @@ def build_cup_mesh(
             surfaces = [t for d, t in gmsh.model.getBoundary([(3, vols[0])], oriented=False) if d == 2]
             groups = _classify_cup(surfaces, dims)
             add_physical_groups(groups, {"body": vols})
-            _set_mesh_options(h, min(h, hc) / 20)
+            _set_mesh_options(h, min(h, hc) / 20, netgen)
             pts = gmsh.model.getBoundary([(2, s) for s in surfaces], combined=False, recursive=True)
             gmsh.model.mesh.setSize(list(set(pts)), h)
             if hc != h:
@@ -299,6 +414,7 @@ def build_sphere_octant_mesh(
     r_out: float,
     h: float,
     verbosity: int = 0,
+    netgen: bool = True,
 ) -> MeshInfo:
     """One eighth (x, y, z >= 0) of a hollow sphere r_in <= r <= r_out, for the Lamé check.
 
@@ -324,7 +440,7 @@ def build_sphere_octant_mesh(
             eps = 1e-6 * r_out
             groups: dict[str, list[int]] = {k: [] for k in ("chamber", "free", "sym_x", "sym_y", "sym_z")}
             for s in surfaces:
-                x0, y0, z0, x1, y1, z1 = gmsh.model.getBoundingBox(2, s)
+                _x0, _y0, _z0, x1, y1, z1 = gmsh.model.getBoundingBox(2, s)
                 if x1 < eps:
                     groups["sym_x"].append(s)
                 elif y1 < eps:
@@ -339,7 +455,7 @@ def build_sphere_octant_mesh(
                 if len(tags) != 1:
                     raise MeshError(f"the sphere octant has {len(tags)} surfaces classified {name!r}, expected 1.")
             add_physical_groups(groups, {"body": vols})
-            _set_mesh_options(h, h / 20)
+            _set_mesh_options(h, h / 20, netgen)
             return _generate(out_path, h, t0)
         except MeshError:
             raise
@@ -359,7 +475,8 @@ def mesh_volume_and_areas(msh_path: str | os.PathLike[str]) -> tuple[float, dict
     triangles (tag 0) as ``"unlabelled"``.
     """
     try:
-        m = meshio.read(str(msh_path))
+        with contextlib.redirect_stdout(io.StringIO()):  # meshio's gmsh reader prints a blank line
+            m = meshio.read(str(msh_path))
     except Exception as err:
         raise MeshError(f"meshio could not read {str(msh_path)!r}: {err}") from err
     names = {int(v[0]): k for k, v in m.field_data.items() if int(v[1]) == 2}
