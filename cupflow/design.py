@@ -76,7 +76,8 @@ class Design:
         if wall < geometry.MIN_WALL_MM:
             raise DesignError(
                 f"the wall between channel turns is {wall:.3f} mm (R = {self.R:g}, W = {self.W:g}, N = {self.N:g}); "
-                f"the fabrication limit is >= {geometry.MIN_WALL_MM} mm. Use fewer turns, a narrower channel or a smaller R."
+                f"the fabrication limit is >= {geometry.MIN_WALL_MM} mm. "
+                "Use fewer turns, a narrower channel or a smaller R."
             )
         edge = geometry.min_edge_wall(self)
         if edge < geometry.MIN_WALL_MM:
@@ -205,7 +206,9 @@ def study_from_dict(doc: dict[str, Any], source: str = "") -> Study:
         raise SpecError(f"{source or 'spec'}: needs a [parameters] table.")
     unknown = sorted(set(params) - set(PARAMETERS))
     if unknown:
-        raise SpecError(f"{source or 'spec'}: unknown parameter(s) {', '.join(unknown)}; allowed: {', '.join(PARAMETERS)}.")
+        raise SpecError(
+            f"{source or 'spec'}: unknown parameter(s) {', '.join(unknown)}; allowed: {', '.join(PARAMETERS)}."
+        )
     for req in ("R", "W", "H1", "H2", "H3", "H4"):
         if req not in params:
             raise SpecError(f"{source or 'spec'}: parameter {req} is required.")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import shapely
@@ -19,6 +19,26 @@ from scipy import integrate
 
 if TYPE_CHECKING:
     from cupflow.design import Design
+
+
+class Plan(Protocol):
+    """What fixes the channel's plan: any object with these attributes."""
+
+    @property
+    def R(self) -> float: ...
+    @property
+    def W(self) -> float: ...
+    @property
+    def N(self) -> float: ...
+    @property
+    def A(self) -> float: ...
+    @property
+    def L(self) -> float: ...
+    @property
+    def rho_in(self) -> float: ...
+    @property
+    def margin(self) -> float: ...
+
 
 #: Smallest wall a moulded Ecoflex part keeps (mm), MODEL.md section 3.
 MIN_WALL_MM = 0.8
@@ -62,13 +82,13 @@ def dimensions(d: Design) -> Dimensions:
     )
 
 
-def rho_out(d: Design) -> float:
+def rho_out(d: Plan) -> float:
     """Outer radius of the spiral: keeps the last turn inside the chamber."""
     r_A = math.sqrt(d.A / math.pi)
     return r_A - math.sqrt(d.R) * (d.W / 2 + d.margin)
 
 
-def centreline(d: Design, t: np.ndarray) -> np.ndarray:
+def centreline(d: Plan, t: np.ndarray) -> np.ndarray:
     """Points ``c(t)`` of the stretched Archimedean spiral, shape (len(t), 2)."""
     t_end = 2 * math.pi * d.N
     rho = d.rho_in + (rho_out(d) - d.rho_in) * t / t_end
@@ -76,12 +96,12 @@ def centreline(d: Design, t: np.ndarray) -> np.ndarray:
     return np.column_stack((sR * rho * np.cos(t), rho * np.sin(t) / sR))
 
 
-def centreline_points(d: Design, per_turn: int = POINTS_PER_TURN) -> np.ndarray:
-    n = max(int(math.ceil(per_turn * d.N)), 16) + 1
+def centreline_points(d: Plan, per_turn: int = POINTS_PER_TURN) -> np.ndarray:
+    n = max(math.ceil(per_turn * d.N), 16) + 1
     return centreline(d, np.linspace(0.0, 2 * math.pi * d.N, n))
 
 
-def centreline_length(d: Design) -> float:
+def centreline_length(d: Plan) -> float:
     """Arc length of the centreline by adaptive quadrature (independent of polygons)."""
     t_end = 2 * math.pi * d.N
     k = (rho_out(d) - d.rho_in) / t_end
@@ -97,7 +117,7 @@ def centreline_length(d: Design) -> float:
     return float(length)
 
 
-def channel_polygon(d: Design, per_turn: int = POINTS_PER_TURN) -> shapely.Polygon:
+def channel_polygon(d: Plan, per_turn: int = POINTS_PER_TURN) -> shapely.Polygon:
     """The channel's plan: a flat-capped buffer of width W around the centreline.
 
     A polygon buffer is robust where a point-by-point offset folds over itself
@@ -155,11 +175,11 @@ class _PlanView:
 
 @functools.lru_cache(maxsize=256)
 def _min_turn_wall(d: _PlanView, per_turn: int = 360) -> float:
-    n = max(int(math.ceil(per_turn * d.N)), 16) + 1
+    n = max(math.ceil(per_turn * d.N), 16) + 1
     t = np.linspace(0.0, 2 * math.pi * d.N, n)
     pts = centreline(d, t)
     best = math.inf
-    half = int(math.ceil(n / (2 * d.N)))  # samples in half a turn
+    half = math.ceil(n / (2 * d.N))  # samples in half a turn
     for i in range(0, n - half):
         diff = pts[i + half :] - pts[i]
         dmin = float(np.sqrt(np.min(np.einsum("ij,ij->i", diff, diff))))
@@ -171,7 +191,7 @@ def _min_turn_wall(d: _PlanView, per_turn: int = 360) -> float:
 def _min_edge_wall(d: _PlanView) -> float:
     r_A = math.sqrt(d.A / math.pi)
     body = ellipse_polygon(r_A * math.sqrt(d.R) + d.L, r_A / math.sqrt(d.R) + d.L)
-    band = channel_polygon(d)  # type: ignore[arg-type]
+    band = channel_polygon(d)
     if not body.contains(band):
         return -float(band.difference(body).area)
     return float(body.exterior.distance(band))

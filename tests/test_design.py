@@ -26,13 +26,7 @@ def test_paper_space_has_1008_designs_all_valid():
 
 def test_height_tuples_are_84():
     # independent count: compositions of 7 into four parts in 0.5 mm steps, each 1..4
-    n = sum(
-        1
-        for h1 in range(2, 9)
-        for h2 in range(2, 9)
-        for h3 in range(2, 9)
-        if 2 <= 14 - h1 - h2 - h3 <= 8
-    )
+    n = sum(1 for h1 in range(2, 9) for h2 in range(2, 9) for h3 in range(2, 9) if 2 <= 14 - h1 - h2 - h3 <= 8)
     assert n == 84
 
 

@@ -27,8 +27,14 @@ def _print_version(ctx: click.Context, _param: click.Parameter, value: bool) -> 
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
-@click.option("--version", is_flag=True, expose_value=False, is_eager=True, callback=_print_version,
-              help="Show cupflow's, FreeFEM's and gmsh's versions and exit.")
+@click.option(
+    "--version",
+    is_flag=True,
+    expose_value=False,
+    is_eager=True,
+    callback=_print_version,
+    help="Show cupflow's, FreeFEM's and gmsh's versions and exit.",
+)
 def main() -> None:
     """Design soft positive-pressure suction cups: geometry, FreeFEM solves, results.
 
