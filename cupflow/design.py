@@ -122,15 +122,27 @@ def preset(name: str) -> Design:
 
 SUBSTRATES = ("rigid", "soft")
 
+#: How far (mm) the modelled slab reaches beyond the body's outline, in x and
+#: in y, by default: F is then within 0.3 % of the whole slab's
+#: (docs/soft-substrate.md has the truncation study).
+DEFAULT_SLAB_EXTENT = 15.0
+
 
 @dataclass(frozen=True)
 class Substrate:
-    """What the cup sits on (MODEL.md section 6).  Slab sizes in mm."""
+    """What the cup sits on (MODEL.md section 6).  Slab sizes in mm.
+
+    The soft slab (``slab_size`` square, ``slab_thickness`` thick, its bottom
+    bonded to a rigid plate) is modelled as a block reaching ``extent`` mm
+    beyond the body's outline on each side, cut off at the slab's own edge;
+    ``extent=None`` (or ``"full"``, for TOML) models the whole slab.
+    """
 
     kind: str = "rigid"
     slab_size: float = 120.0
     slab_thickness: float = 5.0
     stiffness_factor: float = 1.0  # slab modulus / body modulus (soft only)
+    extent: float | None = DEFAULT_SLAB_EXTENT  # truncation of the modelled slab (soft only)
 
     def __post_init__(self) -> None:
         if self.kind not in SUBSTRATES:
@@ -140,6 +152,13 @@ class Substrate:
             if v <= 0:
                 raise DesignError(f"{name} = {v:g} must be greater than 0.")
             object.__setattr__(self, name, v)
+        if isinstance(self.extent, str) and self.extent.strip().lower() == "full":
+            object.__setattr__(self, "extent", None)  # TOML has no None: extent = "full"
+        if self.extent is not None:
+            v = _number("extent", self.extent)
+            if v <= 0:
+                raise DesignError(f"extent = {v:g} must be greater than 0 (or None for the whole slab).")
+            object.__setattr__(self, "extent", v)
 
     def params(self) -> dict[str, Any]:
         if self.kind == "rigid":

@@ -27,7 +27,7 @@ import jinja2
 
 from cupflow import MODEL_VERSION, __version__
 from cupflow.errors import RenderError
-from cupflow.labels import SURFACES
+from cupflow.labels import SURFACES, VOLUMES
 
 #: Templates cupflow renders (a user folder may override any of them).
 TEMPLATES = ("linear.edp", "hyperelastic.edp")
@@ -99,6 +99,14 @@ def label(value: Any) -> str:
     return _Checked(str(value))
 
 
+def region(value: Any) -> str:
+    """A volume (region) label of :mod:`cupflow.labels`."""
+    _defined(value)
+    if isinstance(value, bool) or not isinstance(value, int) or value not in VOLUMES.values():
+        raise RenderError(f"{value!r} is not a volume label; allowed: {sorted(VOLUMES.values())}.")
+    return _Checked(str(value))
+
+
 def labels(values: Any) -> str:
     """A comma-separated list of surface labels."""
     _defined(values)
@@ -134,7 +142,16 @@ def token(value: Any) -> str:
     return _Checked(value)
 
 
-FILTERS = {"num": num, "int01": int01, "label": label, "labels": labels, "ident": ident, "fname": fname, "token": token}
+FILTERS = {
+    "num": num,
+    "int01": int01,
+    "label": label,
+    "region": region,
+    "labels": labels,
+    "ident": ident,
+    "fname": fname,
+    "token": token,
+}
 
 
 def _finalize(value: Any) -> Any:
@@ -192,10 +209,29 @@ def lame_lambda(mu: float, nu: float) -> float:
     return 2.0 * mu * nu / (1.0 - 2.0 * nu)
 
 
+def substrate_context(slab_factor: float = 1.0) -> dict[str, Any]:
+    """The values of ``substrate.edp`` (included by each fidelity's template).
+
+    ``slab_factor`` is the soft slab's modulus over the body's
+    (:attr:`cupflow.design.Substrate.stiffness_factor`); it has no effect on a
+    mesh without a slab region.
+    """
+    num(slab_factor)
+    if not slab_factor > 0:
+        raise RenderError(f"slab stiffness factor {slab_factor!r} must be positive.")
+    return {
+        "slab_factor": float(slab_factor),
+        "body_region": VOLUMES["body"],
+        "slab_region": VOLUMES["slab"],
+        "slab_bottom": SURFACES["slab_bottom"],
+    }
+
+
 def linear_context(
     *,
     mu: float,
     nu: float,
+    slab_factor: float = 1.0,
     element: str = "p2p1",
     solver: str = "mumps",
     write_vtu: bool = False,
@@ -231,6 +267,7 @@ def linear_context(
         "sym": sym,
         "all_labels": sorted(SURFACES.values()),
         **{name: SURFACES[name] for name in ("base", "channel", "chamber", "sym_x", "sym_y", "sym_z")},
+        **substrate_context(slab_factor),
     }
 
 

@@ -252,15 +252,35 @@ def _failed(loads: Iterable[float], V0: float, reason: str) -> list[LoadResult]:
     return [LoadResult(p_in_kPa=float(p), status="failed", V0_mm3=V0, reason=reason) for p in loads]
 
 
-def coupled_results(coef: Coefficients, loads: Iterable[float], V0: float, area: float) -> list[LoadResult]:
+def lift_coefficients(raw: dict[str, Any]) -> tuple[float, float] | None:
+    """The slab's lift at the chamber's centre per unit channel and chamber pressure (mm/kPa).
+
+    None when the mesh has no slab (rigid substrate).
+    """
+    if "lift_channel" not in raw and "lift_chamber" not in raw:
+        return None
+    lc, lk = raw.get("lift_channel"), raw.get("lift_chamber")
+    if not isinstance(lc, float) or not isinstance(lk, float) or not (math.isfinite(lc) and math.isfinite(lk)):
+        raise SolveError(f"the result file's lift at the chamber's centre is not finite ({lc!r}, {lk!r}).")
+    return lc, lk
+
+
+def coupled_results(
+    coef: Coefficients, loads: Iterable[float], V0: float, area: float, lift: tuple[float, float] | None = None
+) -> list[LoadResult]:
+    """One LoadResult per load; ``lift`` (soft substrate) adds ``lift_mm = p uz_c + dP uz_k``."""
     out = []
     for p in loads:
-        extras = {"a_mm3_per_kPa": coef.a, "b_mm3_per_kPa": coef.b}
+        extras: dict[str, Any] = {"a_mm3_per_kPa": coef.a, "b_mm3_per_kPa": coef.b}
+        if lift is not None:
+            extras["lift_channel_mm_per_kPa"], extras["lift_chamber_mm_per_kPa"] = lift
         try:
             dV, dP, F = couple(float(p), coef.a, coef.b, V0, area)
         except SolveError as err:
             out.append(LoadResult(p_in_kPa=float(p), status="failed", V0_mm3=V0, reason=str(err), extras=extras))
             continue
+        if lift is not None:
+            extras["lift_mm"] = float(p) * lift[0] + dP * lift[1]
         out.append(
             LoadResult(
                 p_in_kPa=float(p),
@@ -326,10 +346,20 @@ def linear_script(
     templates: str | os.PathLike[str] | None = None,
     mu: float = MU_KPA,
     nu: float = NU,
+    slab_factor: float = 1.0,
 ) -> str:
-    """The script a linear solve runs (the same for every mesh: it names ``mesh.msh``)."""
+    """The script a linear solve runs (the same for every mesh: it names ``mesh.msh``).
+
+    ``slab_factor`` scales the moduli of the mesh's slab region, if it has one.
+    """
     return render.render_linear(
-        templates=templates, mu=mu, nu=nu, element=fidelity.element, solver=fidelity.solver, write_vtu=write_vtu
+        templates=templates,
+        mu=mu,
+        nu=nu,
+        slab_factor=slab_factor,
+        element=fidelity.element,
+        solver=fidelity.solver,
+        write_vtu=write_vtu,
     )
 
 
@@ -346,11 +376,14 @@ def _run_linear(
     nu: float,
     report: SolveReport,
     t_start: float,
+    slab_factor: float = 1.0,
 ) -> SolveReport:
     """Render, run, check, couple.  Raises SolveError on a FreeFEM failure."""
     ff = tools.freefem()
     report.freefem_version = ff.version
-    script = linear_script(fidelity, write_vtu=keep is not None, templates=templates, mu=mu, nu=nu)
+    script = linear_script(
+        fidelity, write_vtu=keep is not None, templates=templates, mu=mu, nu=nu, slab_factor=slab_factor
+    )
     (workdir / SCRIPT_FILE).write_text(script)
     run = run_freefem(workdir, SCRIPT_FILE, timeout=timeout, ff=ff)
     report.log_path = str(keep / LOG_FILE if keep is not None else run.log_path)
@@ -372,6 +405,7 @@ def _run_linear(
     raw = read_result(result_path)
     try:
         coef = check_result(raw)
+        lift = lift_coefficients(raw)
     except SolveError as err:
         raise fail(str(err)) from err
     solve1, solve2 = float(raw.get("solve1_s", 0.0)), float(raw.get("solve2_s", 0.0))
@@ -390,7 +424,9 @@ def _run_linear(
         element=fidelity.element,
         solver=fidelity.solver,
     )
-    report.results = coupled_results(coef, loads, V0, area)
+    if raw.get("slab_volume"):
+        report.mesh.update(slab_volume_mesh=raw["slab_volume"], slab_factor=raw.get("slab_factor"))
+    report.results = coupled_results(coef, loads, V0, area, lift)
     if keep is not None:
         _keep(workdir, keep, report.results, vtu=True)
     report.timings["total_s"] = time.perf_counter() - t_start
@@ -448,11 +484,14 @@ def solve_mesh(
     timeout: float | None = None,
     mu: float = MU_KPA,
     nu: float = NU,
+    slab_factor: float = 1.0,
 ) -> SolveReport:
     """Solve any ASCII MSH 2.2 mesh carrying the labels of :mod:`cupflow.labels`.
 
     ``V0`` is the reference chamber volume of Boyle's law, ``area`` the base
-    area that turns ``dP`` into a force.  The mesh is copied into the work
+    area that turns ``dP`` into a force.  A mesh with a ``slab`` region (soft
+    substrate) has that region's moduli scaled by ``slab_factor`` and reports
+    ``lift_mm`` per load.  The mesh is copied into the work
     folder as ``mesh.msh``, so its own path never reaches the script.
     """
     if fidelity.name != "linear":
@@ -469,7 +508,19 @@ def solve_mesh(
             shutil.copyfile(src, wd / render.MESH_FILE)
         report.timings["mesh_s"] = 0.0
         return _run_linear(
-            wd, loads_l, V0, area, fidelity, Path(keep) if keep else None, templates, timeout, mu, nu, report, t0
+            wd,
+            loads_l,
+            V0,
+            area,
+            fidelity,
+            Path(keep) if keep else None,
+            templates,
+            timeout,
+            mu,
+            nu,
+            report,
+            t0,
+            slab_factor=slab_factor,
         )
 
 
@@ -487,20 +538,32 @@ def solve(
 
     Meshes with :func:`cupflow.mesh.build_cup_mesh` at ``fidelity.mesh_size`` /
     ``fidelity.h_channel``, runs ``templates/linear.edp`` once and couples each
-    load with the gas exactly.  ``fidelity.name == "hyperelastic"`` hands the
+    load with the gas exactly.  ``substrate.kind == "soft"`` meshes the cup on
+    its slab with :func:`cupflow.mesh.build_soft_mesh` instead (the slab's
+    moduli scaled by ``substrate.stiffness_factor``; each result's extras
+    carry ``lift_mm``, the slab surface's lift at the chamber's centre).
+    ``fidelity.name == "hyperelastic"`` hands the
     same mesh to :func:`cupflow.hyperelastic.solve_hyperelastic_mesh`.  ``keep=DIR`` keeps the script, mesh, log and
     result file there, with a VTU of the coupled displacement per load.
     """
-    from cupflow.mesh import build_cup_mesh
+    from cupflow.mesh import build_cup_mesh, build_soft_mesh
 
-    if substrate.kind != "rigid":
-        raise SolveError(f"substrate {substrate.kind!r} is not implemented yet; use 'rigid'.")
+    soft = substrate.kind == "soft"
+    if soft and fidelity.name != "linear":
+        raise SolveError(
+            f"the soft substrate is implemented for the linear fidelity only so far, not {fidelity.name!r}."
+        )
     loads_l = _check_loads(loads)
     t0 = time.perf_counter()
     report = SolveReport(results=[])
     with _Workdir(workdir) as wd:
         report.workdir = str(wd) if workdir is not None else ""
-        info = build_cup_mesh(design, wd / render.MESH_FILE, h=fidelity.mesh_size, h_channel=fidelity.h_channel)
+        path = wd / render.MESH_FILE
+        h, hc = fidelity.mesh_size, fidelity.h_channel
+        if soft:
+            info = build_soft_mesh(design, substrate, path, h=h, h_channel=hc)
+        else:
+            info = build_cup_mesh(design, path, h=h, h_channel=hc)
         if fidelity.name == "hyperelastic":
             return _hyperelastic(design, loads_l, fidelity, wd, keep, templates, timeout, info, t0)
         report.mesh.update(info.to_dict())
@@ -520,6 +583,7 @@ def solve(
             NU,
             report,
             t0,
+            slab_factor=substrate.stiffness_factor if soft else 1.0,
         )
 
 

@@ -9,7 +9,7 @@ import click
 
 from cupflow.cli import main
 from cupflow.cli.common import friendly, parse_loads
-from cupflow.design import PRESETS, Design, Substrate, preset
+from cupflow.design import DEFAULT_SLAB_EXTENT, PRESETS, Design, Substrate, preset
 from cupflow.errors import DesignError
 from cupflow.result import ELEMENTS, FIDELITIES, SOLVERS, Fidelity
 
@@ -41,6 +41,16 @@ def design_from_options(preset_name: str | None, params: dict[str, float | None]
     return Design(**given)  # type: ignore[arg-type]
 
 
+def parse_extent(text: str) -> float | None:
+    """``--slab-extent``: a number of mm, or ``full`` (None: the whole slab)."""
+    if text.strip().lower() == "full":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise DesignError(f"--slab-extent {text!r} is neither a number of mm nor 'full'.") from None
+
+
 @main.command()
 @design_options
 @click.option("--loads", default="2,9,16", show_default=True, help="Input pressures p_in in kPa, comma separated.")
@@ -51,6 +61,12 @@ def design_from_options(preset_name: str | None, params: dict[str, float | None]
               help="p2p1: Taylor-Hood mixed displacement-pressure; p2: plain P2 displacement.")
 @click.option("--solver", type=click.Choice(SOLVERS), default="mumps", show_default=True, help="Sparse direct solver.")
 @click.option("--substrate", type=click.Choice(["rigid", "soft"]), default="rigid", show_default=True)
+@click.option("--slab-size", type=float, default=120.0, show_default=True, help="Soft slab's side in mm.")
+@click.option("--slab-thickness", type=float, default=5.0, show_default=True, help="Soft slab's thickness in mm.")
+@click.option("--slab-stiffness", type=float, default=1.0, show_default=True,
+              help="Soft slab's modulus over the body's (Ecoflex 00-30 = 1).")
+@click.option("--slab-extent", default=str(DEFAULT_SLAB_EXTENT), show_default=True, metavar="MM|full",
+              help="Model the slab this far beyond the body's outline, or the full slab.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON list, one object per load.")
 @click.option("--keep", type=click.Path(file_okay=False), default=None,
               help="Keep the .edp, mesh, log and VTU displacement fields in this folder.")
@@ -59,7 +75,8 @@ def design_from_options(preset_name: str | None, params: dict[str, float | None]
 @click.option("--timeout", type=float, default=None, help="Give up on FreeFEM after this many seconds.")
 @friendly
 def solve(preset_name, R, W, H1, H2, H3, H4, N, A, L, loads, fidelity, mesh_size, channel_size, element, solver,  # type: ignore[no-untyped-def]
-          substrate, as_json, keep, templates, timeout) -> None:
+          substrate, slab_size, slab_thickness, slab_stiffness, slab_extent, as_json, keep, templates,
+          timeout) -> None:
     """Solve one design at its loads and print p_in, dV, dP and F.
 
     \b
@@ -67,6 +84,7 @@ def solve(preset_name, R, W, H1, H2, H3, H4, N, A, L, loads, fidelity, mesh_size
         cupflow solve --preset design1 --loads 2,9,16
         cupflow solve --R 2.5 --W 1.3 --H1 1 --H2 4 --H3 1 --H4 1 --json
         cupflow solve --preset design3 --mesh-size 0.8 --keep out/design3
+        cupflow solve --preset design1 --substrate soft --slab-extent full
     """
     design = design_from_options(
         preset_name, {"R": R, "W": W, "H1": H1, "H2": H2, "H3": H3, "H4": H4, "N": N, "A": A, "L": L}
@@ -76,10 +94,14 @@ def solve(preset_name, R, W, H1, H2, H3, H4, N, A, L, loads, fidelity, mesh_size
     if mesh_size is not None:
         fid_kwargs["mesh_size"] = mesh_size
     fid = Fidelity(**fid_kwargs)
+    sub = Substrate(kind=substrate)
+    if substrate == "soft":
+        sub = Substrate(kind="soft", slab_size=slab_size, slab_thickness=slab_thickness,
+                        stiffness_factor=slab_stiffness, extent=parse_extent(slab_extent))
     from cupflow.solve import solve as run_solve
 
     report = run_solve(
-        design, load_values, fidelity=fid, substrate=Substrate(kind=substrate), keep=keep,
+        design, load_values, fidelity=fid, substrate=sub, keep=keep,
         templates=templates, timeout=timeout,
     )
     if as_json:
@@ -90,9 +112,12 @@ def solve(preset_name, R, W, H1, H2, H3, H4, N, A, L, loads, fidelity, mesh_size
         f"{design.label()}: {fidelity} ({fid.element}, h = {fid.mesh_size:g} mm), "
         f"{m.get('unknowns', '?')} unknowns, {report.timings.get('total_s', float('nan')):.1f} s"
     )
-    click.echo(f"{'p_in kPa':>9} {'dV mm^3':>12} {'dP kPa':>12} {'F N':>10}  status")
+    soft = substrate == "soft"
+    lift_head = f" {'lift mm':>10}" if soft else ""
+    click.echo(f"{'p_in kPa':>9} {'dV mm^3':>12} {'dP kPa':>12} {'F N':>10}{lift_head}  status")
     for r in report.results:
         if r.ok:
-            click.echo(f"{r.p_in_kPa:9g} {r.dV_mm3:12.5g} {r.dP_kPa:12.5g} {r.F_N:10.5g}  ok")
+            lift = f" {r.extras.get('lift_mm', float('nan')):10.4g}" if soft else ""
+            click.echo(f"{r.p_in_kPa:9g} {r.dV_mm3:12.5g} {r.dP_kPa:12.5g} {r.F_N:10.5g}{lift}  ok")
         else:
             click.echo(f"{r.p_in_kPa:9g} {'-':>12} {'-':>12} {'-':>10}  failed: {r.reason}")
