@@ -42,29 +42,37 @@ lint:  ## ruff and mypy
 demo:  ## a small default job: check the install, solve design1, sweep a 6-design sample, rank it
 	$(CUPFLOW) doctor
 	$(CUPFLOW) solve --preset design1 --loads 2,9,16
+	mkdir -p $(OUT)
 	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/demo.h5 --sample 6 --seed 1 -j $(JOBS)
 	$(CUPFLOW) rank $(OUT)/demo.h5 --load 16 --top 5
 
-paper-sample:  ## stratified sample of 24 designs of the paper's study (linear), ranking and plots
+paper-sample:  ## stratified sample of 24 designs (linear): sweep, ranking, trends, plots
 	mkdir -p $(OUT)
-	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-sample.h5 --sample 24 --seed 0 -j $(JOBS)
-	$(CUPFLOW) rank $(OUT)/paper-sample.h5 --load 16 --top 10
-	$(CUPFLOW) plot parallel $(OUT)/paper-sample.h5 -o $(OUT)/paper-sample-parallel.png
-	$(CUPFLOW) plot loads $(OUT)/paper-sample.h5 -o $(OUT)/paper-sample-loads.png
-	$(CUPFLOW) trends $(OUT)/paper-sample.h5
+	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-sample.h5 --sample 24 --seed 0 --fidelity linear -j $(JOBS)
+	$(CUPFLOW) rank $(OUT)/paper-sample.h5 --load 16 --substrate rigid --top 10
+	$(CUPFLOW) trends $(OUT)/paper-sample.h5 --substrate rigid
+	$(CUPFLOW) plot parallel $(OUT)/paper-sample.h5 --substrate rigid -o $(OUT)/paper-sample-parallel.png
+	$(CUPFLOW) plot loads $(OUT)/paper-sample.h5 --top 3 --substrate rigid -o $(OUT)/paper-sample-loads.png
+	if $(CUPFLOW) rank $(OUT)/paper-sample.h5 --substrate soft --top 1 >/dev/null 2>&1; then \
+	  $(CUPFLOW) plot substrates $(OUT)/paper-sample.h5 -o $(OUT)/paper-sample-substrates.png; \
+	else echo "no soft-substrate results: substrates plot skipped"; fi
 
-paper-rigid:  ## all 1008 designs x 2, 9, 16 kPa on the rigid substrate
+paper-rigid:  ## all 1008 designs x 2, 9, 16 kPa on the rigid substrate (linear)
 	mkdir -p $(OUT)
-	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-rigid.h5 -j $(JOBS)
+	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-rigid.h5 --fidelity linear -j $(JOBS) --timeout 1800
 	$(CUPFLOW) rank $(OUT)/paper-rigid.h5 --load 16 --top 10
+	$(CUPFLOW) trends $(OUT)/paper-rigid.h5
 
-paper-soft:  ## the top designs of paper-rigid on the soft substrate
+paper-soft:  ## the paper-sample designs on the soft substrate
 	mkdir -p $(OUT)
-	$(CUPFLOW) sweep workflows/paper-soft.toml -o $(OUT)/paper-soft.h5 -j $(JOBS)
+	$(CUPFLOW) sweep workflows/paper.toml --substrate soft -o $(OUT)/paper-soft.h5 --sample 24 --seed 0 -j $(JOBS) --timeout 3600
+	$(CUPFLOW) rank $(OUT)/paper-soft.h5 --load 16 --top 10
 
 figures:  ## the plots of the stored studies
 	$(CUPFLOW) plot parallel $(OUT)/paper-rigid.h5 -o $(OUT)/paper-rigid-parallel.png
 	$(CUPFLOW) plot loads $(OUT)/paper-rigid.h5 --designs design1,design2,design3 -o $(OUT)/paper-rigid-loads.png
+	if [ -f $(OUT)/paper-soft.h5 ]; then $(CUPFLOW) plot substrates $(OUT)/paper-rigid.h5 $(OUT)/paper-soft.h5 \
+	  -o $(OUT)/paper-substrates.png; else echo "no $(OUT)/paper-soft.h5: substrates plot skipped"; fi
 
 benchmarks:  ## speed and error figures (minutes)
 	$(BIN)/python benchmarks/solve_one.py

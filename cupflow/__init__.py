@@ -10,6 +10,7 @@ MODEL_VERSION = "1"
 
 from cupflow.design import PRESETS, Design, Substrate, load_study, preset  # noqa: E402
 from cupflow.result import Fidelity, LoadResult, SolveReport  # noqa: E402
+from cupflow.store import read_results  # noqa: E402
 
 __all__ = [
     "MODEL_VERSION",
@@ -22,4 +23,5 @@ __all__ = [
     "__version__",
     "load_study",
     "preset",
+    "read_results",
 ]

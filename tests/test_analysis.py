@@ -1,0 +1,175 @@
+"""Ranking and trends, on a small synthetic results file written through the store API."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from cupflow import Design, Fidelity, LoadResult, Substrate
+from cupflow.analysis import match_designs, paired_substrates, rank, trends
+from cupflow.cli import main
+from cupflow.errors import SpecError
+from cupflow.store import case_record, read_results, write_records
+
+# Synthetic results: F = p (0.01 R + 0.02 H2 - 0.01 H1 + 0.005 W), soft = 0.8 rigid (R = 2.5 only).
+HEIGHTS = [(1.0, 4.0, 1.0, 1.0), (4.0, 1.0, 1.0, 1.0), (2.5, 2.0, 1.0, 1.5), (2.0, 2.0, 2.0, 1.0)]
+
+
+def _F(d, p):
+    return p * (0.01 * d.R + 0.02 * d.H2 - 0.01 * d.H1 + 0.005 * d.W)
+
+
+def synthetic_records():
+    designs = [
+        Design(R=R, W=W, H1=h[0], H2=h[1], H3=h[2], H4=h[3])
+        for R in (1.0, 2.0, 2.5)
+        for W in (1.0, 1.3)
+        for h in HEIGHTS
+    ]
+    designs[0] = dataclasses.replace(designs[0], name="design3")  # a label of its own
+    fid = Fidelity(mesh_size=2.0)
+    recs = []
+    for sub, factor in ((Substrate(), 1.0), (Substrate(kind="soft"), 0.8)):
+        for d in designs:
+            if sub.kind == "soft" and d.R != 2.5:
+                continue
+            for p in (2.0, 9.0, 16.0):
+                F = factor * _F(d, p)
+                dP = -F / (d.A * 1e-3)
+                res = LoadResult(p, "ok", dV_mm3=1.0, dP_kPa=dP, F_N=F, V0_mm3=d.V0)
+                recs.append(case_record(d, sub, fid, p, res))
+    # one failed case, which must not count
+    recs.append(
+        case_record(Design(R=1.5, W=1.0, H1=1, H2=4, H3=1, H4=1), Substrate(), fid, 16.0, None, reason="timed out")
+    )
+    return recs
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    path = tmp_path_factory.mktemp("analysis") / "results.h5"
+    write_records(path, synthetic_records())
+    return path
+
+
+@pytest.fixture(scope="module")
+def df(results):
+    return read_results(results)
+
+
+def test_rank_is_by_F_at_the_largest_load(df):
+    table = rank(df, substrate="rigid", top=5)
+    assert list(table["rank"]) == [1, 2, 3, 4, 5]
+    assert (table["p_in_kPa"] == 16.0).all()
+    assert table["F_N"].is_monotonic_decreasing
+    best = table.iloc[0]  # largest R, H2 = 4, H1 = 1, W = 1.3
+    assert (best["R"], best["W"], best["H1"], best["H2"]) == (2.5, 1.3, 1.0, 4.0)
+    assert best["F_N"] == pytest.approx(16 * (0.025 + 0.08 - 0.01 + 0.0065))
+
+
+def test_rank_at_another_load_and_errors(df):
+    assert (rank(df, 9.0, substrate="rigid")["p_in_kPa"] == 9.0).all()
+    with pytest.raises(SpecError, match="stored loads are 2, 9, 16 kPa"):
+        rank(df, 5.0, substrate="rigid")
+    with pytest.raises(SpecError, match="mix substrates rigid, soft; pick one with --substrate"):
+        rank(df)
+    with pytest.raises(SpecError, match="no ok results with fidelity 'hyperelastic'"):
+        rank(df, substrate="rigid", fidelity="hyperelastic")
+
+
+def test_failed_cases_do_not_count(df):
+    table = rank(df, substrate="rigid", top=None)
+    assert len(table) == 24 and 1.5 not in set(table["R"])
+
+
+def test_trends_main_effects(df):
+    t = trends(df, substrate="rigid")
+    assert t.load_kPa == 16.0 and t.n_designs == 24
+    eff = t.effects.set_index("parameter")
+    # a balanced R x W x heights grid and an additive F: main effect = slope x range
+    assert eff.loc["R", "effect_N"] == pytest.approx(16 * 0.01 * 1.5)
+    assert eff.loc["W", "effect_N"] == pytest.approx(16 * 0.005 * 0.3)
+    assert eff.loc["R", "best_level"] == 2.5 and eff.loc["W", "best_level"] == 1.3
+    levels = t.levels[t.levels["parameter"] == "R"].set_index("level")
+    assert list(levels["n"]) == [8, 8, 8]
+    assert levels.loc[2.5, "mean_F_N"] - levels.loc[1.0, "mean_F_N"] == pytest.approx(0.24)
+    json.dumps(t.to_json())
+
+
+def test_paired_substrates_and_design_matching(df):
+    pairs, load = paired_substrates(df)
+    assert load == 16.0 and len(pairs) == 8
+    assert list(pairs["F_soft_N"]) == pytest.approx(list(0.8 * pairs["F_rigid_N"]))
+    found = match_designs(df, ["design1", "design3"])  # a preset by its parameters, a label
+    assert set(found["design1"]["R"]) == {2.5} and set(found["design3"]["design"]) == {"design3"}
+    with pytest.raises(SpecError, match="'design9' is not in the results"):
+        match_designs(df, ["design9"])
+
+
+def test_paired_substrates_needs_both(tmp_path):
+    path = tmp_path / "rigid.h5"
+    write_records(path, [r for r in synthetic_records() if r["substrate"] == "rigid"])
+    with pytest.raises(SpecError, match="both the rigid and the soft substrate"):
+        paired_substrates(read_results(path))
+
+
+# The command line ----------------------------------------------------------------------------
+
+
+def test_cli_rank_table_and_json(results):
+    r = CliRunner().invoke(main, ["rank", str(results), "--load", "16", "--substrate", "rigid", "--top", "3"])
+    assert r.exit_code == 0, r.output
+    lines = r.output.strip().splitlines()
+    assert lines[0].split()[:3] == ["rank", "design", "R"] and len(lines) == 4
+    r = CliRunner().invoke(main, ["rank", str(results), "--substrate", "rigid", "--top", "10", "--json"])
+    rows = json.loads(r.stdout)
+    assert len(rows) == 10 and rows[0]["rank"] == 1 and rows[0]["F_N"] >= rows[1]["F_N"]
+    assert {"R", "W", "H1", "H2", "H3", "H4", "F_N", "design", "case_id"} <= set(rows[0])
+
+
+def test_cli_trends(results):
+    r = CliRunner().invoke(main, ["trends", str(results), "--substrate", "rigid"])
+    assert r.exit_code == 0, r.output
+    assert "main effects" in r.output and "F per level" in r.output
+    r = CliRunner().invoke(main, ["trends", str(results), "--substrate", "rigid", "--json"])
+    doc = json.loads(r.stdout)
+    assert doc["load_kPa"] == 16.0 and doc["effects"][0]["parameter"] in {"R", "H1", "H2", "H3", "H4", "W"}
+
+
+def test_cli_export(results, tmp_path):
+    out = tmp_path / "r.csv"
+    r = CliRunner().invoke(main, ["export", str(results), "--csv", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    assert len(out.read_text().splitlines()) == 1 + len(read_results(results))
+    r = CliRunner().invoke(main, ["export", str(results), "--csv"])
+    assert r.stdout.startswith("case_id,design,")
+    r = CliRunner().invoke(main, ["export", str(results)])
+    assert r.exit_code == 2 and "--csv" in r.output
+
+
+@pytest.mark.parametrize("command", [["rank"], ["trends"], ["export", "--csv"], ["plot", "parallel", "-o", "f.png"]])
+@pytest.mark.parametrize(
+    ("make", "words"),
+    [
+        (None, "does not exist"),
+        ("foreign", "not a cupflow results file"),
+        ("text", "not an HDF5 file"),
+    ],
+)
+def test_cli_bad_results_file(tmp_path, monkeypatch, command, make, words):
+    import h5py
+
+    monkeypatch.chdir(tmp_path)
+    if make == "foreign":
+        with h5py.File("r.h5", "w") as f:
+            f.attrs["schema"] = "something-else"
+    elif make == "text":
+        with open("r.h5", "w") as fh:
+            fh.write("not hdf5")
+    args = [*command[:2], "r.h5", *command[2:]] if command[0] == "plot" else [command[0], "r.h5", *command[1:]]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 1, r.output
+    assert words in r.output and "Traceback" not in r.output
