@@ -46,16 +46,16 @@ demo:  ## a small default job: check the install, solve design1, sweep a 6-desig
 	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/demo.h5 --sample 6 --seed 1 -j $(JOBS)
 	$(CUPFLOW) rank $(OUT)/demo.h5 --load 16 --top 5
 
-paper-sample:  ## stratified sample of 24 designs (linear): sweep, ranking, trends, plots
+paper-sample:  ## stratified sample of 24 designs (linear): sweep, its top 3 on the soft substrate, ranking, plots
 	mkdir -p $(OUT)
 	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-sample.h5 --sample 24 --seed 0 --fidelity linear -j $(JOBS)
-	$(CUPFLOW) rank $(OUT)/paper-sample.h5 --load 16 --substrate rigid --top 10
-	$(CUPFLOW) trends $(OUT)/paper-sample.h5 --substrate rigid
-	$(CUPFLOW) plot parallel $(OUT)/paper-sample.h5 --substrate rigid -o $(OUT)/paper-sample-parallel.png
-	$(CUPFLOW) plot loads $(OUT)/paper-sample.h5 --top 3 --substrate rigid -o $(OUT)/paper-sample-loads.png
-	if $(CUPFLOW) rank $(OUT)/paper-sample.h5 --substrate soft --top 1 >/dev/null 2>&1; then \
-	  $(CUPFLOW) plot substrates $(OUT)/paper-sample.h5 -o $(OUT)/paper-sample-substrates.png; \
-	else echo "no soft-substrate results: substrates plot skipped"; fi
+	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-sample-soft.h5 --substrate soft --fidelity linear \
+	  --best-of $(OUT)/paper-sample.h5 --best 3 -j $(JOBS)
+	$(CUPFLOW) rank $(OUT)/paper-sample.h5 --load 16 --top 10
+	$(CUPFLOW) trends $(OUT)/paper-sample.h5
+	$(CUPFLOW) plot parallel $(OUT)/paper-sample.h5 -o $(OUT)/paper-sample-parallel.png
+	$(CUPFLOW) plot loads $(OUT)/paper-sample.h5 --top 3 -o $(OUT)/paper-sample-loads.png
+	$(CUPFLOW) plot substrates $(OUT)/paper-sample.h5 $(OUT)/paper-sample-soft.h5 -o $(OUT)/paper-sample-substrates.png
 
 paper-rigid:  ## all 1008 designs x 2, 9, 16 kPa on the rigid substrate (linear)
 	mkdir -p $(OUT)
@@ -63,9 +63,10 @@ paper-rigid:  ## all 1008 designs x 2, 9, 16 kPa on the rigid substrate (linear)
 	$(CUPFLOW) rank $(OUT)/paper-rigid.h5 --load 16 --top 10
 	$(CUPFLOW) trends $(OUT)/paper-rigid.h5
 
-paper-soft:  ## the paper-sample designs on the soft substrate
+paper-soft:  ## the top 10 designs of paper-rigid on the soft substrate
 	mkdir -p $(OUT)
-	$(CUPFLOW) sweep workflows/paper.toml --substrate soft -o $(OUT)/paper-soft.h5 --sample 24 --seed 0 -j $(JOBS) --timeout 3600
+	$(CUPFLOW) sweep workflows/paper.toml --substrate soft -o $(OUT)/paper-soft.h5 --best-of $(OUT)/paper-rigid.h5 \
+	  --best 10 -j $(JOBS) --timeout 3600
 	$(CUPFLOW) rank $(OUT)/paper-soft.h5 --load 16 --top 10
 
 figures:  ## the plots of the stored studies

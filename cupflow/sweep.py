@@ -156,10 +156,15 @@ def make_plan(
     retry_failed: bool = False,
     timeout: float | None = None,
     substrate: str | Substrate | None = None,
+    best_of: str | Path | None = None,
+    best: int = 5,
 ) -> Plan:
     """Select the designs and list the jobs still to run against the results file at ``path``.
 
     ``fidelity``, ``mesh_size`` and ``substrate`` (a kind or a Substrate) override the study's.
+    ``best_of`` (an earlier results file) keeps only the study's designs among
+    the ``best`` ranked by F at that file's largest load (e.g. to solve the
+    top designs of a rigid sweep on the soft substrate).
     """
     if limit is not None and sample is not None:
         raise SpecError("give either a limit or a sample size, not both.")
@@ -172,6 +177,8 @@ def make_plan(
         sub = substrate if isinstance(substrate, Substrate) else Substrate(kind=substrate)
         study = replace(study, substrate=sub)
     designs = list(study.designs)
+    if best_of is not None:
+        designs = best_designs(best_of, designs, best)
     if limit is not None:
         designs = designs[:limit]
     elif sample is not None:
@@ -196,6 +203,27 @@ def make_plan(
         if pending:
             jobs.append(Job(d, tuple(pending), study.substrate, fid, timeout))
     return Plan(study, fid, designs, jobs, ids, skipped, retried)
+
+
+def best_designs(results: str | Path, designs: list[Design], k: int) -> list[Design]:
+    """The designs among ``designs`` that rank in the top ``k`` of an earlier results file."""
+    from cupflow.analysis import rank
+    from cupflow.design import DESIGN_COLUMNS
+
+    if k < 1:
+        raise SpecError(f"--best {k}: give at least 1.")
+    df = read_results(results)
+    # a file of several substrates or fidelities: rank by the rigid, most faithful results
+    if df["substrate"].nunique() > 1 and (df["substrate"] == "rigid").any():
+        df = df[df["substrate"] == "rigid"]
+    if df["fidelity"].nunique() > 1 and (df["fidelity"] == "hyperelastic").any():
+        df = df[df["fidelity"] == "hyperelastic"]
+    table = rank(df, top=k)
+    wanted = {tuple(round(float(row[c]), 9) for c in DESIGN_COLUMNS) for _, row in table.iterrows()}
+    chosen = [d for d in designs if tuple(round(d.params()[c], 9) for c in DESIGN_COLUMNS) in wanted]
+    if not chosen:
+        raise SpecError(f"none of the top {k} designs of {results} is in this study's design space.")
+    return chosen
 
 
 def _stored_status(path: str | Path) -> dict[str, str]:

@@ -173,3 +173,24 @@ def test_cli_bad_results_file(tmp_path, monkeypatch, command, make, words):
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 1, r.output
     assert words in r.output and "Traceback" not in r.output
+
+
+def test_best_of_an_earlier_file_selects_the_top_designs(results):
+    from cupflow.design import study_from_dict
+    from cupflow.sweep import make_plan
+
+    spec = {
+        "study": {"loads_kPa": [16.0]},
+        "parameters": {"R": [1.0, 2.0, 2.5], "W": [1.0, 1.3], "H1": 1.0, "H2": 4.0, "H3": 1.0, "H4": 1.0},
+    }
+    study = study_from_dict(spec)
+    plan = make_plan(study, results.parent / "soft.h5", substrate="soft", best_of=results, best=2)
+    # by the synthetic law the best two are R = 2.5 with H2 = 4, H1 = 1 and W = 1.3, then W = 1.0
+    assert [(d.R, d.W) for d in plan.designs] == [(2.5, 1.0), (2.5, 1.3)]
+    with pytest.raises(SpecError, match="none of the top 1"):
+        make_plan(
+            study_from_dict({**spec, "parameters": {**spec["parameters"], "R": [1.0]}}),
+            results.parent / "x.h5",
+            best_of=results,
+            best=1,
+        )

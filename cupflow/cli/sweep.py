@@ -46,6 +46,13 @@ from cupflow.sweep import EXECUTORS, default_workers, estimate, format_duration,
     "--sample", type=click.IntRange(min=1), default=None, help="A sample of N designs, stratified over R and W."
 )
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of --sample.")
+@click.option(
+    "--best-of",
+    type=click.Path(dir_okay=False, exists=True),
+    default=None,
+    help="Only the designs ranked best (by F at the largest load) in this earlier results file.",
+)
+@click.option("--best", type=click.IntRange(min=1), default=5, show_default=True, help="How many of --best-of.")
 @click.option("--dry-run", is_flag=True, help="Print the plan and a time estimate; solve nothing.")
 @click.option(
     "--calibrate/--no-calibrate",
@@ -86,6 +93,8 @@ def sweep(  # type: ignore[no-untyped-def]
     limit,
     sample,
     seed,
+    best_of,
+    best,
     dry_run,
     calibrate,
     timeout,
@@ -107,6 +116,7 @@ def sweep(  # type: ignore[no-untyped-def]
         cupflow sweep workflows/paper.toml -o paper.h5 --sample 24 --seed 1 --dry-run
         cupflow sweep workflows/paper.toml -o paper.h5 -j 4 --timeout 900
         cupflow sweep workflows/paper.toml -o paper.h5 --retry-failed
+        cupflow sweep workflows/paper.toml -o soft.h5 --substrate soft --best-of paper.h5 --best 5
         cupflow sweep workflows/paper.toml -o paper.h5 --scheduler tcp://head:8786
     """
     if limit is not None and sample is not None:
@@ -123,6 +133,8 @@ def sweep(  # type: ignore[no-untyped-def]
         retry_failed=retry_failed,
         timeout=timeout,
         substrate=substrate,
+        best_of=best_of,
+        best=best,
     )
     workers = workers or default_workers()
     if dry_run:
