@@ -6,7 +6,7 @@ __version__ = "0.1.0"
 
 #: Bumped whenever a change alters computed numbers: part of every case id, so
 #: results of an older model are never reused.
-MODEL_VERSION = "1"
+MODEL_VERSION = "2"
 
 from cupflow.design import PRESETS, Design, Substrate, load_study, preset  # noqa: E402
 from cupflow.result import Fidelity, LoadResult, SolveReport  # noqa: E402

@@ -1,0 +1,139 @@
+"""``cupflow study``: studies of the numerics (``convergence``: measured mesh convergence)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from cupflow.cli import main
+from cupflow.cli.common import friendly, parse_loads
+from cupflow.design import PRESETS, preset
+from cupflow.result import ELEMENTS, FIDELITIES, SOLVERS, Fidelity
+
+
+def parse_levels(text: str | None) -> int | list[tuple[float, float]] | None:
+    """'4' -> 4 (the ladder's 4 finest); '2:1,1.41:0.71,1' -> (mesh_size, channel_size) pairs."""
+    if text is None:
+        return None
+    text = text.strip()
+    if text.isdigit():
+        return int(text)
+    out = []
+    for part in text.split(","):
+        h, _, hc = part.strip().partition(":")
+        try:
+            out.append((float(h), float(hc) if hc else float(h)))
+        except ValueError:
+            raise click.BadParameter(
+                f"{part!r}: give a number of levels (4) or sizes in mm as mesh:channel pairs (2:1,1.41:0.71)."
+            ) from None
+    return out
+
+
+def parse_elements(text: str) -> list[str]:
+    out = [e.strip() for e in text.split(",") if e.strip()]
+    bad = [e for e in out if e not in ELEMENTS]
+    if bad or not out:
+        raise click.BadParameter(f"{', '.join(bad) or text!r}: pick from {', '.join(ELEMENTS)}.")
+    return out
+
+
+@main.group()
+def study() -> None:
+    """Studies of the numerics: how the answers depend on the mesh and element."""
+
+
+@study.command()
+@click.option("--preset", "preset_name", required=True, metavar="NAME", help=f"A named design: {', '.join(PRESETS)}.")
+@click.option("--fidelity", type=click.Choice(FIDELITIES), default="linear", show_default=True)
+@click.option(
+    "--levels",
+    default=None,
+    metavar="K|SIZES",
+    help="Number of levels of the default ladder (2-5, default 5), or mesh:channel sizes in mm, "
+    "comma separated (2:1,1.41:0.71,1:0.5).",
+)
+@click.option(
+    "--extra",
+    default=None,
+    metavar="SIZES",
+    help="Candidate meshes (mesh:channel, comma separated) compared with the reference, not fitted.",
+)
+@click.option("--loads", default="2,9,16", show_default=True, help="Input pressures in kPa, comma separated.")
+@click.option("--elements", default=",".join(ELEMENTS), show_default=True, help="Element choices, comma separated.")
+@click.option("--solver", type=click.Choice(SOLVERS), default="mumps", show_default=True)
+@click.option(
+    "--measure",
+    type=click.Choice(["unknowns", "h"]),
+    default="unknowns",
+    show_default=True,
+    help="Size the order is expressed in: unknowns^(-1/3) or the nominal mesh size.",
+)
+@click.option(
+    "-o",
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Folder for convergence.csv/.md/.png and the runs (default: convergence-NAME).",
+)
+@click.option("--timeout", type=float, default=None, help="Give up on one FreeFEM run after this many seconds.")
+@friendly
+def convergence(
+    preset_name: str,
+    fidelity: str,
+    levels: str | None,
+    extra: str | None,
+    loads: str,
+    elements: str,
+    solver: str,
+    measure: str,
+    out_dir: str | None,
+    timeout: float | None,
+) -> None:
+    """Solve a design on refined meshes; print orders, Richardson values and errors.
+
+    Writes convergence.csv, convergence.md (tables) and convergence.png (error
+    against time) in the output folder; the runs' records stay in its runs/
+    folder, so an interrupted study resumes where it stopped.
+
+    \b
+    Example:
+        cupflow study convergence --preset design3 --levels 4 -o out/conv3
+        cupflow study convergence --preset design1 --levels 2:1,1.41:0.71,1:0.5 --elements p2p1
+    """
+    from cupflow.convergence import convergence_study, markdown_table, write_outputs
+
+    design = preset(preset_name)
+    out = Path(out_dir or f"convergence-{preset_name}")
+
+    def progress(row: dict[str, Any]) -> None:
+        what = "cached" if row.get("cached") else f"{row.get('seconds', float('nan')):.0f} s"
+        status = row.get("status")
+        click.echo(
+            f"  {row['element']:5} h {row['mesh_size']:g} / {row['channel_size']:g} mm: "
+            f"{row.get('unknowns') or '-'} unknowns, {what}, {status}"
+            + (f" ({row.get('reason')})" if status != "ok" else ""),
+            err=True,
+        )
+
+    extra_levels = parse_levels(extra) or []
+    if isinstance(extra_levels, int):
+        raise click.BadParameter("--extra takes mesh:channel sizes (1:1,2:0.5), not a count.")
+    df = convergence_study(
+        design,
+        Fidelity(name=fidelity, solver=solver),
+        levels=parse_levels(levels),
+        loads=parse_loads(loads),
+        elements=parse_elements(elements),
+        workdir=out / "runs",
+        extra_levels=extra_levels,
+        measure=measure,
+        timeout=timeout,
+        progress=progress,
+    )
+    paths = write_outputs(df, out)
+    click.echo(markdown_table(df))
+    click.echo(f"wrote {', '.join(str(p) for p in paths.values())}")
