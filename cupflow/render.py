@@ -261,6 +261,7 @@ def linear_context(
         "mu": float(mu),
         "nu": float(nu),
         "lam": lame_lambda(float(mu), float(nu)),
+        "kappa": lame_lambda(float(mu), float(nu)) + 2.0 * float(mu) / 3.0,
         "element": element,
         "solver": solver,
         "solver_plugin": plugin,
