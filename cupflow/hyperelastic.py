@@ -17,7 +17,11 @@ Formulation (derivation in ``docs/hyperelastic.md``):
 * follower pressures ``t dA = -p J F^-T N dA0`` on the channel and chamber
   walls with their tangent;
 * ``h(U, dP) = Vc(U) - Vc(0) + V0 - P0 V0 / (P0 + dP) = 0`` with
-  ``Vc(U) = -int_chamber (z + u_z) (J F^-T N)_z dA0``.
+  ``Vc(U) = -int_chamber (z + u_z) (J F^-T N)_z dA0``;
+* soft substrate (a mesh with a ``slab`` region, ``build_soft_mesh``): the
+  slab's moduli are the body's times ``slab_factor``, its bottom is fixed, its
+  floor under the chamber is a chamber wall (follower ``dP``, counted in
+  ``Vc``), and each load reports ``lift_mm``, ``u_z(0, 0, 0)``.
 
 Entry point: :func:`solve_hyperelastic_mesh`.  A load that is not reached is a
 ``failed`` :class:`~cupflow.result.LoadResult` with its reason: never a number.
@@ -211,6 +215,7 @@ def hyperelastic_context(
     loads: Sequence[float],
     V0: float,
     material: Material = Material(),
+    slab_factor: float = 1.0,
     element: str = "p2p1",
     solver: str = "mumps",
     gas: str = "boyle",
@@ -224,7 +229,11 @@ def hyperelastic_context(
     mesh_file: str = render.MESH_FILE,
     result_file: str = RESULT_FILE,
 ) -> dict[str, Any]:
-    """The values of ``hyperelastic.edp``, each checked here and printed through a filter."""
+    """The values of ``hyperelastic.edp``, each checked here and printed through a filter.
+
+    ``slab_factor`` scales every modulus of the mesh's ``slab`` region (soft
+    substrate); it has no effect on a mesh without one.
+    """
     loads_l = [float(render.num(p)) for p in loads]
     if not loads_l:
         raise RenderError("give at least one load (kPa).")
@@ -285,6 +294,7 @@ def hyperelastic_context(
         **o,
         "sym": (gas != "none") if options.symmetric is None else options.symmetric,
         **_tables(),
+        **render.substrate_context(slab_factor),
     }
     return ctx
 
@@ -422,7 +432,11 @@ def _load_results(rec: RunRecord, loads: Sequence[float], V0: float, area: float
         steps = int(d.get("steps", 0))
         mj = d.get("min_detF")
         mj = float(mj) if isinstance(mj, float) and math.isfinite(mj) else None
-        extras: dict[str, Any] = {k: d[k] for k in ("Vchamber", "dVchannel", "slope_channel", "residual_V") if k in d}
+        extras: dict[str, Any] = {
+            k: d[k] for k in ("Vchamber", "Vchamber_full", "dVchannel", "slope_channel", "residual_V") if k in d
+        }
+        if isinstance(d.get("lift"), float):
+            extras["lift_mm"] = d["lift"]  # soft substrate: u_z of the slab's surface at (0, 0, 0)
         ok = d.get("converged") == 1.0
         dV, dP = d.get("dV"), d.get("dP")
         finite = isinstance(dV, float) and isinstance(dP, float) and math.isfinite(dV) and math.isfinite(dP)
@@ -499,6 +513,7 @@ def solve_hyperelastic_mesh(
     linear_check: bool = False,
     fd_check: bool = False,
     templates: str | os.PathLike[str] | None = None,
+    slab_factor: float = 1.0,
 ) -> SolveReport:
     """Solve a labelled ASCII MSH 2.2 mesh at each load (kPa, ascending) in one FreeFEM run.
 
@@ -506,7 +521,9 @@ def solve_hyperelastic_mesh(
     ``gas``: ``"boyle"`` (the chamber's gas, default), ``"load"`` (the chamber
     walls carry the load itself, e.g. the analytic sphere), ``"none"``.
     A FreeFEM crash or a missing result raises :class:`SolveError`; a load that
-    is not reached is a failed LoadResult with its reason.
+    is not reached is a failed LoadResult with its reason.  A mesh with a
+    ``slab`` region (soft substrate) has that region's moduli scaled by
+    ``slab_factor`` and reports ``lift_mm`` per load.
     """
     from cupflow.solve import _Workdir, run_freefem
 
@@ -523,6 +540,7 @@ def solve_hyperelastic_mesh(
         loads=loads_l,
         V0=V0,
         material=material,
+        slab_factor=slab_factor,
         element=fidelity.element,
         solver=fidelity.solver,
         gas=gas,
@@ -575,6 +593,8 @@ def solve_hyperelastic_mesh(
             "unknowns": int(rec.header.get("unknowns", 0)),
             "h": fidelity.mesh_size,
         }
+        if rec.header.get("slab_volume"):
+            report.mesh.update(slab_volume_mesh=rec.header["slab_volume"], slab_factor=rec.header.get("slab_factor"))
         report.timings = {
             "assembly_s": rec.timing.get("assembly_s", math.nan),
             "factor_s": rec.timing.get("factor_solve_s", math.nan),

@@ -549,10 +549,7 @@ def solve(
     from cupflow.mesh import build_cup_mesh, build_soft_mesh
 
     soft = substrate.kind == "soft"
-    if soft and fidelity.name != "linear":
-        raise SolveError(
-            f"the soft substrate is implemented for the linear fidelity only so far, not {fidelity.name!r}."
-        )
+    slab_factor = substrate.stiffness_factor if soft else 1.0
     loads_l = _check_loads(loads)
     t0 = time.perf_counter()
     report = SolveReport(results=[])
@@ -565,7 +562,7 @@ def solve(
         else:
             info = build_cup_mesh(design, path, h=h, h_channel=hc)
         if fidelity.name == "hyperelastic":
-            return _hyperelastic(design, loads_l, fidelity, wd, keep, templates, timeout, info, t0)
+            return _hyperelastic(design, loads_l, fidelity, wd, keep, templates, timeout, info, t0, slab_factor)
         report.mesh.update(info.to_dict())
         report.mesh.pop("mesh_s", None)
         report.mesh["h_channel"] = fidelity.h_channel
@@ -583,7 +580,7 @@ def solve(
             NU,
             report,
             t0,
-            slab_factor=substrate.stiffness_factor if soft else 1.0,
+            slab_factor=slab_factor,
         )
 
 
@@ -597,8 +594,10 @@ def _hyperelastic(
     timeout: float | None,
     info: Any,
     t0: float,
+    slab_factor: float = 1.0,
 ) -> SolveReport:
-    """The hyperelastic fidelity on the same mesh (:mod:`cupflow.hyperelastic`)."""
+    """The hyperelastic fidelity on the same mesh (:mod:`cupflow.hyperelastic`); ``slab_factor``
+    scales the soft slab's moduli."""
     from cupflow.hyperelastic import solve_hyperelastic_mesh
 
     try:
@@ -612,6 +611,7 @@ def _hyperelastic(
             timeout=timeout,
             keep_vtu=keep is not None,
             templates=templates,
+            slab_factor=slab_factor,
         )
     finally:
         if keep is not None:

@@ -5,11 +5,14 @@ the rigid substrate's limit, never against numbers copied from cupflow's own
 output.  The limit checks run at h = 1.5 mm: at h = 2 mm the 1 mm walls are
 half an element thick and two meshes of the same body differ by about 1 % in
 F on their own (mesh noise, not physics); at 1.5 mm they agree to about 0.1 %.
+The hyperelastic fidelity on the slab: a large-strain closed form (the same
+layer), the CLI on a coarse cup, and (slow, h = 1.5) the same limits.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import gmsh
 import meshio
@@ -21,6 +24,7 @@ from cupflow import geometry
 from cupflow.cli import main
 from cupflow.design import Substrate, preset
 from cupflow.errors import DesignError, MeshError, SolveError
+from cupflow.hyperelastic import Material, NewtonOptions, solve_hyperelastic_mesh
 from cupflow.labels import VOLUMES
 from cupflow.mesh import Gmsh, add_physical_groups, build_soft_mesh, mesh_volume_and_areas, slab_block, write_msh22
 from cupflow.render import lame_lambda
@@ -168,11 +172,6 @@ def test_a_soft_slab_lowers_dV_and_F(design1_limits):
     assert soft.results[0].extras["b_mm3_per_kPa"] > rigid.results[0].extras["b_mm3_per_kPa"]
 
 
-def test_hyperelastic_soft_is_refused():
-    with pytest.raises(SolveError, match="linear fidelity only"):
-        solve(preset("design1"), [2.0], fidelity=Fidelity(name="hyperelastic"), substrate=SOFT)
-
-
 def test_cli_soft_options_reach_the_substrate(monkeypatch):
     seen = {}
 
@@ -187,3 +186,114 @@ def test_cli_soft_options_reach_the_substrate(monkeypatch):
     assert seen["substrate"] == dataclasses.replace(SOFT, slab_thickness=4.0, stiffness_factor=10.0, extent=None)
     result = CliRunner().invoke(main, [*args, "--slab-extent", "wide"])
     assert result.exit_code == 1 and "neither a number" in result.output
+
+
+# The hyperelastic fidelity on the soft substrate ---------------------------------------------
+
+HYPER_LIMIT = Fidelity(name="hyperelastic", mesh_size=H_LIMIT)
+
+
+def _uniaxial_strain_stretch(p: float, factor: float, m: Material) -> float:
+    """Stretch of a Yeoh layer in uniaxial strain, F = diag(1, 1, lam), under a follower pressure p.
+
+    With J = lam, cof(F)_33 = 1: P_33 = s [W1 J^(-2/3) (2 lam - 2/3 I1 / lam) + kappa (lam - 1)] = -p.
+    """
+    from scipy.optimize import brentq
+
+    def P33(lam: float) -> float:
+        a = lam ** (-2.0 / 3.0)
+        i1 = 2.0 + lam**2
+        x = a * i1 - 3.0
+        w1 = m.C1 + 2 * m.C2 * x + 3 * m.C3 * x**2
+        return factor * (w1 * a * (2 * lam - 2.0 / 3.0 * i1 / lam) + m.kappa * (lam - 1.0)) + p
+
+    return brentq(P33, 0.2, 1.0, xtol=1e-15, rtol=1e-15)
+
+
+@pytest.mark.parametrize("factor", [0.5, 1000.0])
+def test_bonded_layer_hyperelastic_matches_uniaxial_strain(tmp_path, factor):
+    """The hyperelastic slab: moduli scaled by the factor, bottom fixed, lift and floor volume exact.
+
+    nu = 0.3 and factor 0.5 make the layer shorten by about a third at 20 kPa (large strain);
+    factor 1000 checks the scaling of every modulus, kappa included, in the small-strain limit.
+    """
+    side, t = 10.0, 5.0
+    _layer_mesh(tmp_path / "layer.msh", side, t, 2.5)
+    mat = Material(nu=0.3)
+    loads = [5.0, 20.0]
+    report = solve_hyperelastic_mesh(
+        tmp_path / "layer.msh",
+        loads,
+        V0=1.0,
+        area=1.0,
+        gas="load",  # the load itself on the chamber wall (the layer's top)
+        material=mat,
+        options=NewtonOptions(symmetric=False),  # an open loaded face
+        slab_factor=factor,
+    )
+    assert report.mesh["slab_volume_mesh"] == pytest.approx(side**2 * t, rel=1e-9)
+    assert report.mesh["slab_factor"] == factor
+    for li, (r, p) in enumerate(zip(report.results, loads, strict=True)):
+        assert r.ok, r.reason
+        lam = _uniaxial_strain_stretch(p, factor, mat)
+        if factor == 0.5 and p == 20.0:
+            assert lam < 0.75
+        assert r.extras["lift_mm"] == pytest.approx((lam - 1.0) * t, rel=1e-6)
+        # the chamber above the layer grows by the floor's sinking (the u3 m_3 term of Vc)
+        assert r.dV_mm3 == pytest.approx((1.0 - lam) * t * side**2, rel=1e-6)
+        stress = report.record.stress[li]  # F then P, 11 12 13 21 ... 33, at a quadrature point
+        assert stress[8] == pytest.approx(lam, rel=1e-9)
+        assert stress[17] == pytest.approx(-p, rel=1e-6)
+
+
+def test_cli_soft_hyperelastic_json():
+    """``cupflow solve --substrate soft --fidelity hyperelastic --json`` on a coarse mesh (about 1.5 min)."""
+    args = ["solve", "--preset", "design1", "--loads", "2,9,16", "--substrate", "soft"]
+    result = CliRunner().invoke(main, [*args, "--fidelity", "hyperelastic", "--mesh-size", "3", "--json"])
+    assert result.exit_code == 0, result.output
+    rows = json.loads(result.output)
+    assert [r["p_in_kPa"] for r in rows] == LOADS
+    for r in rows:
+        assert r["status"] == "ok" and r["fidelity"] == "hyperelastic"
+        assert r["F_N"] > 0 and r["dV_mm3"] > 0  # design1's chamber grows: suction
+        # the floor moves, and the z-form of the volume is still the exact volume of the closed walls
+        assert r["Vchamber_full"] == pytest.approx(r["Vchamber"], rel=1e-10)
+        assert r["lift_mm"] < 0  # the floor sinks, as at the linear fidelity (docs/soft-substrate.md)
+    assert rows[0]["F_N"] < rows[1]["F_N"] < rows[2]["F_N"]
+
+
+@pytest.fixture(scope="module")
+def design1_hyperelastic_limits(tmp_path_factory):
+    """design1 at h = 1.5, hyperelastic: rigid, and one soft mesh with the slab x1 and x1000."""
+    d = preset("design1")
+    rigid = solve(d, LOADS, fidelity=HYPER_LIMIT)
+    folder = tmp_path_factory.mktemp("soft hyperelastic limit")
+    soft = solve(d, LOADS, fidelity=HYPER_LIMIT, substrate=SOFT, keep=folder)
+    stiff = solve_hyperelastic_mesh(folder / "mesh.msh", LOADS, d.V0, d.A, fidelity=HYPER_LIMIT, slab_factor=1000.0)
+    for name, rep in (("rigid", rigid), ("soft", soft), ("stiff", stiff)):
+        print(
+            name,
+            rep.mesh.get("unknowns"),
+            rep.timings,
+            [(r.F_N, r.dV_mm3, r.extras.get("lift_mm")) for r in rep.results],
+        )
+    return rigid, soft, stiff
+
+
+@pytest.mark.slow
+def test_hyperelastic_stiff_slab_is_the_rigid_substrate(design1_hyperelastic_limits):
+    rigid, _soft, stiff = design1_hyperelastic_limits
+    for r, s in zip(rigid.results, stiff.results, strict=True):
+        assert r.ok and s.ok
+        assert s.F_N == pytest.approx(r.F_N, rel=0.01)
+        assert s.dV_mm3 == pytest.approx(r.dV_mm3, rel=0.01)
+
+
+@pytest.mark.slow
+def test_hyperelastic_soft_slab_lowers_dV(design1_hyperelastic_limits):
+    rigid, soft, stiff = design1_hyperelastic_limits
+    for r, s, k in zip(rigid.results, soft.results, stiff.results, strict=True):
+        assert r.ok and s.ok
+        assert 0 < s.dV_mm3 < 0.95 * r.dV_mm3
+        assert 0 < s.F_N < r.F_N
+        assert abs(k.extras["lift_mm"]) < 2e-3 * abs(s.extras["lift_mm"])
