@@ -43,30 +43,30 @@ demo:  ## a small default job: check the install, solve design1, sweep a 6-desig
 	$(CUPFLOW) doctor
 	$(CUPFLOW) solve --preset design1 --loads 2,9,16
 	mkdir -p $(OUT)
-	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/demo.h5 --sample 6 --seed 1 -j $(JOBS)
+	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/demo.h5 --sample 6 --seed 1 --mesh-size 1.0 -j $(JOBS)
 	$(CUPFLOW) rank $(OUT)/demo.h5 --load 16 --top 5
 
-paper-sample:  ## stratified sample of 24 designs (linear): sweep, its top 3 on the soft substrate, ranking, plots
+paper-sample:  ## 24-design stratified sample, linear on a uniform 1 mm screening mesh; top 3 on soft; ranking, plots
 	mkdir -p $(OUT)
-	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-sample.h5 --sample 24 --seed 0 --fidelity linear -j $(JOBS)
+	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-sample.h5 --sample 24 --seed 0 --fidelity linear --mesh-size 1.0 -j $(JOBS)
 	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-sample-soft.h5 --substrate soft --fidelity linear \
-	  --best-of $(OUT)/paper-sample.h5 --best 3 -j $(JOBS)
+	  --mesh-size 1.0 --best-of $(OUT)/paper-sample.h5 --best 3 -j $(JOBS)
 	$(CUPFLOW) rank $(OUT)/paper-sample.h5 --load 16 --top 10
 	$(CUPFLOW) trends $(OUT)/paper-sample.h5
 	$(CUPFLOW) plot parallel $(OUT)/paper-sample.h5 -o $(OUT)/paper-sample-parallel.png
 	$(CUPFLOW) plot loads $(OUT)/paper-sample.h5 --top 3 -o $(OUT)/paper-sample-loads.png
 	$(CUPFLOW) plot substrates $(OUT)/paper-sample.h5 $(OUT)/paper-sample-soft.h5 -o $(OUT)/paper-sample-substrates.png
 
-paper-rigid:  ## all 1008 designs x 2, 9, 16 kPa on the rigid substrate (linear)
+paper-rigid:  ## all 1008 designs x 2, 9, 16 kPa, rigid, linear at the production mesh (about 15 h, 7 GB a worker)
 	mkdir -p $(OUT)
 	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-rigid.h5 --fidelity linear -j $(JOBS) --timeout 1800
 	$(CUPFLOW) rank $(OUT)/paper-rigid.h5 --load 16 --top 10
 	$(CUPFLOW) trends $(OUT)/paper-rigid.h5
 
-paper-soft:  ## the top 10 designs of paper-rigid on the soft substrate
+paper-soft:  ## the top 10 designs of paper-rigid on the soft substrate (uniform 1 mm mesh)
 	mkdir -p $(OUT)
 	$(CUPFLOW) sweep workflows/paper.toml --substrate soft -o $(OUT)/paper-soft.h5 --best-of $(OUT)/paper-rigid.h5 \
-	  --best 10 -j $(JOBS) --timeout 3600
+	  --best 10 --mesh-size 1.0 -j $(JOBS) --timeout 3600
 	$(CUPFLOW) rank $(OUT)/paper-soft.h5 --load 16 --top 10
 
 figures:  ## the plots of the stored studies

@@ -1,7 +1,7 @@
 """The measured convergence study of each preset, printed as tables.
 
-    python benchmarks/convergence.py [--presets design1,design2,design3] [--levels 5]
-        [--extra 1:1,2:0.5] [--elements p2p1,p2] [--loads 2,9,16] [--out convergence-runs]
+    python benchmarks/convergence.py [--presets design1,design2,design3] [--levels 4 | --ladder SIZES]
+        [--extra 1:1,2:0.5:0.5] [--elements p2p1] [--loads 2,9,16] [--out convergence-runs]
 
 Runs :func:`cupflow.convergence.convergence_study` for each preset (linear
 fidelity), prints its Markdown table, writes the CSV, tables and error-time
@@ -30,20 +30,23 @@ from cupflow.convergence import (
 )
 
 
-def _sizes(text: str) -> list[tuple[float, float]]:
-    out = []
+def _sizes(text: str) -> list[tuple[float, ...]]:
+    """'2:1,1:0.5:0.25' -> (mesh_size, channel_size[, edge_size]) tuples."""
+    out: list[tuple[float, ...]] = []
     for part in text.split(","):
-        h, _, hc = part.partition(":")
-        out.append((float(h), float(hc or h)))
+        h, _, rest = part.partition(":")
+        hc, _, he = rest.partition(":")
+        out.append((float(h), float(hc or h)) + ((float(he),) if he else ()))
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--presets", default=",".join(PRESETS))
-    ap.add_argument("--levels", type=int, default=5, help="levels of the default ladder (2-5)")
-    ap.add_argument("--extra", default="1:1,2:0.5", help="candidate mesh:channel sizes, not fitted")
-    ap.add_argument("--elements", default="p2p1,p2")
+    ap.add_argument("--levels", type=int, default=4, help="levels of the default ladder (2-4)")
+    ap.add_argument("--ladder", default=None, help="explicit fitted levels mesh:channel[:edge], comma separated")
+    ap.add_argument("--extra", default="2:1:0.5", help="candidate mesh:channel[:edge] sizes, not fitted")
+    ap.add_argument("--elements", default="p2p1")
     ap.add_argument("--loads", default="2,9,16")
     ap.add_argument("--tolerance", type=float, default=0.02, help="relative F error allowed (0.02 = 2 %%)")
     ap.add_argument("--out", default="convergence-runs")
@@ -55,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
         df = convergence_study(
             PRESETS[name],
             Fidelity(name="linear"),
-            levels=args.levels,
+            levels=_sizes(args.ladder) if args.ladder else args.levels,
             loads=loads,
             elements=args.elements.split(","),
             workdir=Path(args.out) / name / "runs",
@@ -76,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     best = good.iloc[0]
     print(
         f"cheapest within {100 * args.tolerance:g} %: {best['element']}, mesh_size {best['mesh_size']:g} mm, "
-        f"channel_size {best['channel_size']:g} mm (worst |F error| {best['max_abs_F_err_%']:.2f} %, "
+        f"channel_size {best['channel_size']:g} mm, edge_size {best['edge_size']:g} mm "
+        f"(worst |F error| {best['max_abs_F_err_%']:.2f} %, "
         f"{best['mean_seconds']:.0f} s per design)"
     )
     return 0

@@ -1,7 +1,8 @@
 """Measured mesh convergence: one design on a ladder of refined meshes.
 
 :func:`convergence_study` solves a design on each :class:`Level` (a global
-element size and a finer size on the channel walls) with each element choice,
+element size, a finer size on the channel walls and, optionally, a finer size
+along the singular edges) with each element choice,
 and returns one row per (element, level, load) with the level's unknowns,
 time, peak memory and results.  From the three finest levels of each element
 and quantity it estimates
@@ -43,18 +44,19 @@ from cupflow.design import Design
 from cupflow.errors import CupflowError, DesignError
 from cupflow.result import ELEMENTS, Fidelity
 
-#: The default ladder, coarse to fine: (mesh_size, channel_size) in mm.  The
-#: channel walls get half the global size, so the 1 mm walls around the
-#: channel (top and bottom walls, walls between turns) are two or more
-#: elements thick from (1.0, 0.5) on; the three finest levels, all resolving
-#: the walls, give the order.  The finest is about 0.75 M unknowns (P2) on
-#: design1, near the memory limit of a 24 GB machine.
-DEFAULT_LADDER: tuple[tuple[float, float], ...] = (
-    (2.0, 1.0),
-    (1.41, 0.707),
-    (1.0, 0.5),
-    (0.84, 0.42),
-    (0.71, 0.354),
+#: The default ladder, coarse to fine: (mesh_size, channel_size, edge_size) in
+#: mm.  Every level scales the whole size field by the same ratio 2^(1/4):
+#: the global size, the channel walls' size (half of it) and the size along
+#: the singular edges (a quarter of it, graded over fixed distances, see
+#: :data:`cupflow.mesh.EDGE_DIST_MAX_MM`).  The finest is 0.4-0.5 M unknowns
+#: (p2p1) and about 6 GB.  (The uniform ladder of the first study, without
+#: edge refinement, was (2, 1), (1.41, 0.707), (1, 0.5), (0.84, 0.42),
+#: (0.71, 0.354).)
+DEFAULT_LADDER: tuple[tuple[float, float, float], ...] = (
+    (2.0, 1.0, 0.5),
+    (1.68, 0.84, 0.42),
+    (1.41, 0.707, 0.354),
+    (1.19, 0.595, 0.297),
 )
 
 #: Columns every row of a study carries (extras follow).
@@ -74,26 +76,36 @@ RECORD_FILE = "level.json"
 
 @dataclass(frozen=True)
 class Level:
-    """One mesh of the ladder: global element size and channel-wall size (mm)."""
+    """One mesh of the ladder: global element size, channel-wall size and singular-edge size (mm)."""
 
     mesh_size: float
     channel_size: float | None = None
+    edge_size: float | None = None  # None: no edge refinement
 
     def __post_init__(self) -> None:
-        Fidelity(mesh_size=self.mesh_size, channel_size=self.channel_size)  # same checks, same messages
+        # same checks, same messages
+        Fidelity(mesh_size=self.mesh_size, channel_size=self.channel_size, edge_size=self.edge_size)
         object.__setattr__(self, "mesh_size", float(self.mesh_size))
         if self.channel_size is not None:
             object.__setattr__(self, "channel_size", float(self.channel_size))
+        if self.edge_size is not None:
+            object.__setattr__(self, "edge_size", float(self.edge_size))
 
     @property
     def h_channel(self) -> float:
         return self.mesh_size if self.channel_size is None else self.channel_size
 
     def tag(self) -> str:
-        return f"h{self.mesh_size:g}_hc{self.h_channel:g}"
+        edge = "" if self.edge_size is None else f"_he{self.edge_size:g}"
+        return f"h{self.mesh_size:g}_hc{self.h_channel:g}{edge}"
+
+    def label(self) -> str:
+        """``mesh / channel`` or ``mesh / channel / edge`` in mm."""
+        edge = "" if self.edge_size is None else f" / {self.edge_size:g}"
+        return f"{self.mesh_size:g} / {self.h_channel:g}{edge}"
 
 
-def ladder(levels: int | Iterable[Level | tuple[float, float] | float] | None = None) -> list[Level]:
+def ladder(levels: int | Iterable[Level | tuple[float, ...] | float] | None = None) -> list[Level]:
     """The levels of a study, coarse to fine.
 
     ``None``: :data:`DEFAULT_LADDER`; an int ``K``: its ``K`` finest levels;
@@ -108,17 +120,19 @@ def ladder(levels: int | Iterable[Level | tuple[float, float] | float] | None = 
         if not 2 <= levels <= len(DEFAULT_LADDER):
             raise DesignError(
                 f"levels = {levels}: the default ladder has 2 to {len(DEFAULT_LADDER)} levels "
-                f"({', '.join(f'{h:g}/{c:g}' for h, c in DEFAULT_LADDER)} mm); give explicit sizes for others."
+                f"({', '.join('/'.join(f'{v:g}' for v in t) for t in DEFAULT_LADDER)} mm); "
+                "give explicit sizes for others."
             )
-        return [Level(h, c) for h, c in DEFAULT_LADDER[-levels:]]
+        return [Level(*sizes) for sizes in DEFAULT_LADDER[-levels:]]
     out = as_levels(levels)
     if len(out) < 2:
         raise DesignError(f"a convergence study needs at least 2 levels, got {len(out)}.")
     return out
 
 
-def as_levels(levels: Iterable[Level | tuple[float, float] | float]) -> list[Level]:
-    """Levels from numbers (uniform size) or (mesh_size, channel_size) pairs, sorted coarse to fine."""
+def as_levels(levels: Iterable[Level | tuple[float, ...] | float]) -> list[Level]:
+    """Levels from numbers (uniform size), (mesh_size, channel_size) pairs or
+    (mesh_size, channel_size, edge_size) triples, sorted coarse to fine."""
     out = []
     for lv in levels:
         if isinstance(lv, Level):
@@ -126,11 +140,18 @@ def as_levels(levels: Iterable[Level | tuple[float, float] | float]) -> list[Lev
         elif isinstance(lv, (int, float)) and not isinstance(lv, bool):
             out.append(Level(float(lv)))
         else:
-            h, c = tuple(lv)  # type: ignore[arg-type]
-            out.append(Level(float(h), None if c is None else float(c)))
-    if len({(lv.mesh_size, lv.h_channel) for lv in out}) != len(out):
-        raise DesignError("the levels repeat a mesh size pair.")
-    return sorted(out, key=lambda lv: (-lv.h_channel, -lv.mesh_size))
+            sizes = tuple(lv)  # type: ignore[arg-type]
+            if len(sizes) not in (2, 3):
+                raise DesignError(f"level {lv!r}: give mesh_size, channel_size and optionally edge_size.")
+            h, c, e = (*sizes, None)[:3]
+            out.append(Level(float(h), None if c is None else float(c), None if e is None else float(e)))
+    if len({(lv.mesh_size, lv.h_channel, lv.edge_size) for lv in out}) != len(out):
+        raise DesignError("the levels repeat a set of mesh sizes.")
+    return sorted(out, key=_coarse_first)
+
+
+def _coarse_first(lv: Level) -> tuple[float, float, float]:
+    return (-lv.h_channel, -lv.mesh_size, -(lv.mesh_size if lv.edge_size is None else lv.edge_size))
 
 
 # Order and extrapolation ----------------------------------------------------------------
@@ -306,6 +327,7 @@ def _run_rows(
         "level": index,
         "mesh_size": level.mesh_size,
         "channel_size": level.h_channel,
+        "edge_size": level.edge_size,
     }
     try:
         if msh is not None:
@@ -379,12 +401,12 @@ def _read_record(path: Path, key: dict[str, Any]) -> list[dict[str, Any]] | None
 def convergence_study(
     design: Design,
     fidelity: Fidelity | None = None,
-    levels: int | Iterable[Level | tuple[float, float] | float] | None = None,
+    levels: int | Iterable[Level | tuple[float, ...] | float] | None = None,
     loads: Iterable[float] = (2.0, 9.0, 16.0),
     elements: Iterable[str] = ELEMENTS,
     workdir: str | os.PathLike[str] | None = None,
     *,
-    extra_levels: Iterable[Level | tuple[float, float] | float] = (),
+    extra_levels: Iterable[Level | tuple[float, ...] | float] = (),
     measure: str = "unknowns",
     timeout: float | None = None,
     resume: bool = True,
@@ -442,7 +464,9 @@ def convergence_study(
             mesh_error = ""
             pending = []
             for el in els:
-                f_el = replace(fid, element=el, mesh_size=lv.mesh_size, channel_size=lv.channel_size)
+                f_el = replace(
+                    fid, element=el, mesh_size=lv.mesh_size, channel_size=lv.channel_size, edge_size=lv.edge_size
+                )
                 run_dir = root / el / lv.tag()
                 key = {"design": asdict(design), "fidelity": f_el.params(), "loads": loads_l}
                 cached = _read_record(run_dir / RECORD_FILE, key) if resume else None
@@ -460,7 +484,7 @@ def convergence_study(
                 msh = mesh_dir / f"{lv.tag()}.msh"
                 t0 = time.perf_counter()
                 try:
-                    info = build_cup_mesh(design, msh, h=lv.mesh_size, h_channel=lv.h_channel)
+                    info = build_cup_mesh(design, msh, h=lv.mesh_size, h_channel=lv.h_channel, h_edge=lv.edge_size)
                     mesh_info = {k: v for k, v in info.to_dict().items() if k != "mesh_s"}
                     mesh_s = info.seconds
                 except CupflowError as err:
@@ -477,6 +501,7 @@ def convergence_study(
                             "level": i,
                             "mesh_size": lv.mesh_size,
                             "channel_size": lv.h_channel,
+                            "edge_size": lv.edge_size,
                             "p_in_kPa": p,
                             "status": "failed",
                             "reason": f"mesh: {mesh_error}",
@@ -533,6 +558,8 @@ def add_errors(df: pd.DataFrame, measure: str = "unknowns", best_element: str = 
         return df
     if "in_fit" not in df:
         df["in_fit"] = True
+    if "edge_size" not in df:  # records from before edge refinement
+        df["edge_size"] = math.nan
     if "unknowns" in df:
         df["h_eff"] = pd.to_numeric(df["unknowns"], errors="coerce") ** (-1.0 / 3.0)
     for q in QUANTITIES:
@@ -583,15 +610,17 @@ def add_errors(df: pd.DataFrame, measure: str = "unknowns", best_element: str = 
 
 
 def cheapest_within(df: pd.DataFrame, tolerance: float = 0.02) -> pd.DataFrame:
-    """Candidate production meshes: per (element, mesh_size, channel_size), sorted by mean time.
+    """Candidate production meshes: per (element, mesh_size, channel_size, edge_size), sorted by mean time.
 
     ``max_abs_F_err_%`` is the worst ``|F_err_best|`` (against the p2p1
     reference) over every design and load of ``df`` (one or many studies
     concatenated), ``max_abs_F_err_own_%`` the same against each element's
     own reference; ``within`` says whether the first is at most ``tolerance``.
     """
-    ok = df[df["status"] == "ok"]
-    g = ok.groupby(["element", "mesh_size", "channel_size"])
+    ok = df[df["status"] == "ok"].copy()
+    if "edge_size" not in ok:
+        ok["edge_size"] = math.nan
+    g = ok.groupby(["element", "mesh_size", "channel_size", "edge_size"], dropna=False)
     table = pd.DataFrame(
         {
             "max_abs_F_err_%": 100 * g["F_err_best"].apply(lambda s: s.abs().max()),
@@ -624,7 +653,8 @@ def markdown_table(df: pd.DataFrame) -> str:
     for (design, el), g in df.groupby(["design", "element"], sort=False):
         loads = sorted(g["p_in_kPa"].unique())
         out.append(f"**{design}, {g['fidelity'].iloc[0]}, {el}**\n")
-        head = ["level", "h / h_ch mm", "unknowns", "time s", "load", "peak GB"]
+        edges = "edge_size" in g and g["edge_size"].notna().any()
+        head = ["level", "h / h_ch / h_e mm" if edges else "h / h_ch mm", "unknowns", "time s", "load", "peak GB"]
         head += [f"F({p:g}) N" for p in loads] + [f"err F({p:g})" for p in loads] + ["err a", "err b"]
         out.append("| " + " | ".join(head) + " |")
         out.append("|" + "---|" * len(head))
@@ -635,7 +665,8 @@ def markdown_table(df: pd.DataFrame) -> str:
             peak = r0.get("peak_MB")
             cells = [
                 f"{int(r0['level'])}{mark}",
-                f"{r0['mesh_size']:g} / {r0['channel_size']:g}",
+                f"{r0['mesh_size']:g} / {r0['channel_size']:g}"
+                + (f" / {_fmt(r0.get('edge_size'), 'g')}" if edges else ""),
                 _fmt(r0.get("unknowns"), ",.0f"),
                 _fmt(r0.get("seconds"), ".0f"),
                 _fmt(load, ".1f"),

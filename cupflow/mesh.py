@@ -365,6 +365,96 @@ def _cut_cup(occ: Any, design: Design, dims: Any, dense: Any, curves: str, simpl
     return vols[0]
 
 
+#: Edge refinement (``h_edge``): the element size is ``h_edge`` within
+#: :data:`EDGE_DIST_MIN_MM` of the singular edges and grows linearly to the
+#: global size ``h`` at :data:`EDGE_DIST_MAX_MM`.  Both distances are fixed
+#: in mm, so scaling ``h``, ``h_channel`` and ``h_edge`` by one ratio scales
+#: the whole size field by it (a ladder that refines everything alike).
+EDGE_DIST_MIN_MM = 0.2
+EDGE_DIST_MAX_MM = 2.0
+
+
+def _check_edge(h: float, h_edge: float | None) -> float | None:
+    if h_edge is None:
+        return None
+    if isinstance(h_edge, bool) or not (isinstance(h_edge, (int, float)) and math.isfinite(h_edge) and h_edge > 0):
+        raise MeshError(f"mesh size h_edge = {h_edge!r} must be a positive number of mm.")
+    return float(h_edge) if h_edge < h else None  # at or above h it changes nothing
+
+
+#: Refine along the channel's edges too (the outline of its floor and roof,
+#: re-entrant edges loaded by the channel's pressure): they limit the
+#: convergence of ``a`` as the chamber's edges limit ``b``.
+EDGE_INCLUDE_CHANNEL = True
+
+
+def _edge_curves(dims: Any, h4: float) -> list[int]:
+    """The body's singular edges: the chamber's rim (z = H4), the seal base's two ellipses (z = 0)
+    and (:data:`EDGE_INCLUDE_CHANNEL`) the channel's floor and roof outlines.
+
+    Curves of the model lying in one of those planes within the body's
+    outline: the rim where the chamber's ceiling meets the seal wall's inside,
+    the base ring's inner (a, b) and outer (a_body, b_body) ellipses, the
+    channel's edges.  The soft slab's own edges at z = 0 reach beyond the
+    outline and are left out.
+    """
+    eps = 1e-6 * max(dims.a_body, dims.H)
+    out = []
+    for _d, c in gmsh.model.getEntities(1):
+        x0, y0, z0, x1, y1, z1 = gmsh.model.getBoundingBox(1, c)
+        levels = [0.0, h4] + ([dims.z_channel_floor, dims.z_channel_roof] if EDGE_INCLUDE_CHANNEL else [])
+        flat = z1 - z0 < eps and any(abs(z0 - z) < eps for z in levels)
+        inside = max(abs(x0), abs(x1)) < dims.a_body * (1 + 1e-3) + eps and max(abs(y0), abs(y1)) < (
+            dims.b_body * (1 + 1e-3) + eps
+        )
+        if flat and inside:
+            out.append(c)
+    if not out:
+        raise MeshError("no singular edge (chamber rim, base ellipses) was found for the edge refinement.")
+    return out
+
+
+def _edge_size_field(curves: list[int], h: float, h_edge: float, fine: tuple[list[int], float] | None = None) -> int:
+    """A Threshold field: ``h_edge`` near ``curves``, growing linearly to ``h`` (see EDGE_DIST_*).
+
+    The faces bounded by those curves stop extending the size from their
+    boundary: otherwise the curves' fine 1D mesh would spread over the whole
+    face (the base ring, the chamber's ceiling and wall), not only near the
+    edge.  ``fine = (surfaces, size)`` keeps those surfaces (the channel's
+    walls, whose faces stop extending too) at ``size``: the result is the
+    smaller of the two fields.
+    """
+    field = gmsh.model.mesh.field
+    wanted = set(curves)
+    for _d, s in gmsh.model.getEntities(2):
+        bound = {abs(t) for _dd, t in gmsh.model.getBoundary([(2, s)], oriented=False, combined=False)}
+        if bound & wanted:
+            gmsh.model.mesh.setSizeFromBoundary(2, s, 0)
+    length = sum(gmsh.model.occ.getMass(1, c) for c in curves)
+    dist = field.add("Distance")
+    field.setNumbers(dist, "CurvesList", curves)
+    # samples about h_edge / 2 apart along each curve
+    field.setNumber(dist, "Sampling", max(20, math.ceil(2 * length / len(curves) / h_edge)))
+    thr = field.add("Threshold")
+    for key, val in (
+        ("InField", dist),
+        ("SizeMin", h_edge),
+        ("SizeMax", h),
+        ("DistMin", EDGE_DIST_MIN_MM),
+        ("DistMax", EDGE_DIST_MAX_MM),
+    ):
+        field.setNumber(thr, key, val)
+    if fine is None or fine[1] >= h:
+        return thr
+    const = field.add("Constant")
+    field.setNumbers(const, "SurfacesList", fine[0])
+    field.setNumber(const, "VIn", fine[1])
+    field.setNumber(const, "VOut", h)
+    both = field.add("Min")
+    field.setNumbers(both, "FieldsList", [thr, const])
+    return both
+
+
 def build_cup_mesh(
     design: Design,
     out_path: str | os.PathLike[str],
@@ -375,6 +465,7 @@ def build_cup_mesh(
     curves: str = "spline",
     netgen: bool = True,
     threads: int = 1,
+    h_edge: float | None = None,
 ) -> MeshInfo:
     """Mesh the rigid-substrate cup of ``design`` (MODEL.md section 3) into ``out_path``.
 
@@ -383,7 +474,11 @@ def build_cup_mesh(
     :func:`cupflow.geometry.channel_polygon`, thinned by ``simplify`` mm, extruded
     from H4 + H3 by H2).  Surfaces are labelled base / chamber / channel / free,
     the volume body.  ``h`` is the global (largest) element size, ``h_channel``
-    (default ``h``, at most ``h`` in effect) the size on the channel's walls.  The channel's outline is made of
+    (default ``h``, at most ``h`` in effect) the size on the channel's walls,
+    ``h_edge`` (default None: off) the size along the singular edges (the
+    chamber's rim, the base ring's two ellipses and the channel's edges,
+    :func:`_edge_curves`), growing to ``h`` at :data:`EDGE_DIST_MAX_MM` from
+    them (:func:`_edge_size_field`).  The channel's outline is made of
     splines between its corners (``curves="spline"``) or of the polygon's
     segments (``"polyline"``: 0.05-1.7 mm long, they bound the element size
     there, the boolean is slower and the tetrahedra poorer).  First-order
@@ -392,6 +487,7 @@ def build_cup_mesh(
     whole build (CAD, boolean, meshing, writing).
     """
     hc = _check_sizes(h, h_channel)
+    he = _check_edge(h, h_edge)
     dims = geometry.dimensions(design)
     dense = geometry.channel_polygon(design)
     t0 = time.perf_counter()
@@ -403,12 +499,15 @@ def build_cup_mesh(
             surfaces = [t for d, t in gmsh.model.getBoundary([(3, vols[0])], oriented=False) if d == 2]
             groups = _classify_cup(surfaces, dims)
             add_physical_groups(groups, {"body": vols})
-            _set_mesh_options(h, min(h, hc) / 20, netgen)
+            _set_mesh_options(h, min(h, hc, he or h) / 20, netgen)
             pts = gmsh.model.getBoundary([(2, s) for s in surfaces], combined=False, recursive=True)
             gmsh.model.mesh.setSize(list(set(pts)), h)
             if hc != h:
                 ch = gmsh.model.getBoundary([(2, s) for s in groups["channel"]], combined=False, recursive=True)
                 gmsh.model.mesh.setSize(list(set(ch)), hc)
+            if he is not None:
+                edge = _edge_size_field(_edge_curves(dims, design.H4), h, he, (groups["channel"], hc))
+                gmsh.model.mesh.field.setAsBackgroundMesh(edge)
             return _generate(out_path, h, t0)
         except MeshError:
             raise
@@ -474,13 +573,16 @@ def _classify_slab(surfaces: list[int], interface: set[int], dims: Any, block: S
 SLAB_DEPTH_GROWTH = 1.0
 
 
-def _slab_size_field(dims: Any, thickness: float, h: float, h_far: float, depth_growth: float) -> None:
+def _slab_size_field(
+    dims: Any, thickness: float, h: float, h_far: float, depth_growth: float, edge: int | None = None
+) -> None:
     """Background size: h in the body and near the slab's surface under it, coarser with depth and distance.
 
     The size is the larger of a box field (h within :data:`SLAB_FINE_MARGIN_MM`
     of the outline, ``h_far`` beyond, graded over :data:`SLAB_GRADING_MM`) and
     a depth field (h at z = 0, ``(1 + depth_growth) h`` at the slab's bottom;
-    below h above the slab, where the box's h wins).
+    below h above the slab, where the box's h wins); with ``edge`` (a field
+    tag), the smaller of that and the edge field.
     """
     field = gmsh.model.mesh.field
     m = SLAB_FINE_MARGIN_MM
@@ -501,6 +603,10 @@ def _slab_size_field(dims: Any, thickness: float, h: float, h_far: float, depth_
     field.setString(depth, "F", f"{h!r} * (1 - {depth_growth!r} * z / {thickness!r})")
     both = field.add("Max")
     field.setNumbers(both, "FieldsList", [box, depth])
+    if edge is not None:  # the edge refinement (a Threshold field) wins where it is finer
+        fine = field.add("Min")
+        field.setNumbers(fine, "FieldsList", [both, edge])
+        both = fine
     field.setAsBackgroundMesh(both)
 
 
@@ -517,6 +623,7 @@ def build_soft_mesh(
     curves: str = "spline",
     netgen: bool = True,
     threads: int = 1,
+    h_edge: float | None = None,
 ) -> MeshInfo:
     """Mesh the cup on a soft slab (MODEL.md section 6): one conforming mesh of both.
 
@@ -533,11 +640,15 @@ def build_soft_mesh(
     body and in the slab within :data:`SLAB_FINE_MARGIN_MM` of the outline,
     growing to ``h_far`` (default ``max(h, thickness)``) over
     :data:`SLAB_GRADING_MM`, and with depth by ``depth_growth`` (see
-    :func:`_slab_size_field`); ``h_channel`` on the channel's walls.
+    :func:`_slab_size_field`); ``h_channel`` on the channel's walls;
+    ``h_edge`` along the singular edges as in :func:`build_cup_mesh` (the
+    chamber's rim, the seal base's inner and outer ellipses, where body, slab
+    and free surface meet).
     """
     if getattr(substrate, "kind", None) != "soft":
         raise MeshError(f"build_soft_mesh needs a soft Substrate, got {substrate!r}.")
     hc = _check_sizes(h, h_channel)
+    he = _check_edge(h, h_edge)
     block = slab_block(design, substrate)
     hf = max(h, block.thickness) if h_far is None else float(_check_sizes(h_far, None))
     hf = max(hf, h)
@@ -575,7 +686,7 @@ def build_soft_mesh(
                 "slab_bottom": sg["slab_bottom"],
             }
             add_physical_groups(groups, {"body": bodies, "slab": slabs})
-            _set_mesh_options(max(hf, (1 + depth_growth) * h), min(h, hc) / 20, netgen)
+            _set_mesh_options(max(hf, (1 + depth_growth) * h), min(h, hc, he or h) / 20, netgen)
             slab_pts = gmsh.model.getBoundary([(2, s) for s in slab_s], combined=False, recursive=True)
             gmsh.model.mesh.setSize(list(set(slab_pts)), hf)
             pts = gmsh.model.getBoundary([(2, s) for s in body_s], combined=False, recursive=True)
@@ -583,7 +694,10 @@ def build_soft_mesh(
             if hc != h:
                 ch = gmsh.model.getBoundary([(2, s) for s in groups["channel"]], combined=False, recursive=True)
                 gmsh.model.mesh.setSize(list(set(ch)), hc)
-            _slab_size_field(dims, t, h, hf, depth_growth)
+            edge = None
+            if he is not None:
+                edge = _edge_size_field(_edge_curves(dims, design.H4), h, he, (groups["channel"], hc))
+            _slab_size_field(dims, t, h, hf, depth_growth, edge)
             info = _generate(out_path, h, t0)
             info.slab = {
                 "slab_half_x": block.half_x,

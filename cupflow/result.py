@@ -21,24 +21,46 @@ SOLVERS = ("mumps", "umfpack64")
 P0_KPA = 101.325
 
 
+#: Production mesh sizes per fidelity (mm), the defaults of :class:`Fidelity`.
+#: linear: the cheapest level of the edge-graded convergence study whose F is
+#: within 2 % on the three presets at every load (docs/performance.md).
+#: hyperelastic: a uniform 1.0 mm mesh; the linear production mesh (0.5 M
+#: unknowns) is beyond one Newton solve's time and memory budget here, and the
+#: hyperelastic convergence study is still to be done (docs/performance.md).
+PRODUCTION: dict[str, dict[str, float | None]] = {
+    "linear": {"mesh_size": 1.19, "channel_size": 0.595, "edge_size": 0.297},
+    "hyperelastic": {"mesh_size": 1.0, "channel_size": None, "edge_size": None},
+}
+
+
 @dataclass(frozen=True)
 class Fidelity:
     """How a design is solved.  Sizes in mm."""
 
     name: str = "linear"
-    mesh_size: float = 1.0  # target element size away from the channel
-    channel_size: float | None = None  # element size on the channel walls (default: mesh_size)
+    # Sizes left out (mesh_size None) take the fidelity's PRODUCTION sizes; a
+    # mesh_size given alone is a uniform mesh of that size.
+    mesh_size: float = None  # type: ignore[assignment]  # element size away from the channel and the edges
+    channel_size: float | None = None  # element size on the channel walls (None: mesh_size)
     element: str = "p2p1"
     solver: str = "mumps"
+    edge_size: float | None = None  # element size along the singular edges (None: no edge refinement)
 
     def __post_init__(self) -> None:
         if self.name not in FIDELITIES:
             raise DesignError(f"fidelity {self.name!r} is unknown; pick one of {', '.join(FIDELITIES)}.")
+        if self.mesh_size is None:
+            prod = PRODUCTION[self.name]
+            object.__setattr__(self, "mesh_size", prod["mesh_size"])
+            if self.channel_size is None:
+                object.__setattr__(self, "channel_size", prod["channel_size"])
+            if self.edge_size is None:
+                object.__setattr__(self, "edge_size", prod["edge_size"])
         if self.element not in ELEMENTS:
             raise DesignError(f"element {self.element!r} is unknown; pick one of {', '.join(ELEMENTS)}.")
         if self.solver not in SOLVERS:
             raise DesignError(f"solver {self.solver!r} is unknown; pick one of {', '.join(SOLVERS)}.")
-        for name in ("mesh_size", "channel_size"):
+        for name in ("mesh_size", "channel_size", "edge_size"):
             v = getattr(self, name)
             if v is None:
                 continue
@@ -52,8 +74,17 @@ class Fidelity:
     def h_channel(self) -> float:
         return self.mesh_size if self.channel_size is None else self.channel_size
 
+    @property
+    def h_edge(self) -> float | None:
+        """Element size along the singular edges: chamber rim, base ring, channel edges (None: not refined)."""
+        return self.edge_size
+
     def params(self) -> dict[str, Any]:
-        return asdict(self)
+        """What decides the numbers; ``edge_size`` only when set (ids of unrefined meshes stay as they were)."""
+        d = asdict(self)
+        if d["edge_size"] is None:
+            del d["edge_size"]
+        return d
 
 
 @dataclass

@@ -537,7 +537,7 @@ def solve(
     """Solve one design at each load (kPa).  A FreeFEM failure raises SolveError.
 
     Meshes with :func:`cupflow.mesh.build_cup_mesh` at ``fidelity.mesh_size`` /
-    ``fidelity.h_channel``, runs ``templates/linear.edp`` once and couples each
+    ``fidelity.h_channel`` / ``fidelity.h_edge``, runs ``templates/linear.edp`` once and couples each
     load with the gas exactly.  ``substrate.kind == "soft"`` meshes the cup on
     its slab with :func:`cupflow.mesh.build_soft_mesh` instead (the slab's
     moduli scaled by ``substrate.stiffness_factor``; each result's extras
@@ -556,11 +556,11 @@ def solve(
     with _Workdir(workdir) as wd:
         report.workdir = str(wd) if workdir is not None else ""
         path = wd / render.MESH_FILE
-        h, hc = fidelity.mesh_size, fidelity.h_channel
+        h, hc, he = fidelity.mesh_size, fidelity.h_channel, fidelity.h_edge
         if soft:
-            info = build_soft_mesh(design, substrate, path, h=h, h_channel=hc)
+            info = build_soft_mesh(design, substrate, path, h=h, h_channel=hc, h_edge=he)
         else:
-            info = build_cup_mesh(design, path, h=h, h_channel=hc)
+            info = build_cup_mesh(design, path, h=h, h_channel=hc, h_edge=he)
         if fidelity.name == "hyperelastic":
             return _hyperelastic(design, loads_l, fidelity, wd, keep, templates, timeout, info, t0, slab_factor)
         report.mesh.update(info.to_dict())

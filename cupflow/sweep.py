@@ -103,13 +103,13 @@ class Plan:
 
 
 def resolve_fidelity(study: Study, fidelity: str | Fidelity | None = None, mesh_size: float | None = None) -> Fidelity:
-    """The study's fidelity, overridden by ``fidelity`` (a name or a Fidelity) and ``mesh_size``."""
+    """The study's fidelity, overridden by ``fidelity`` (a name or a Fidelity) and ``mesh_size`` (uniform)."""
     if isinstance(fidelity, Fidelity):
         fid = fidelity
     else:
         fid = Fidelity(name=fidelity or study.fidelity)
-    if mesh_size is not None:
-        fid = replace(fid, mesh_size=mesh_size)
+    if mesh_size is not None:  # a uniform mesh of that size, as ``cupflow solve --mesh-size`` alone
+        fid = replace(fid, mesh_size=mesh_size, channel_size=None, edge_size=None)
     return fid
 
 

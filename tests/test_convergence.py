@@ -96,9 +96,21 @@ def test_bad_inputs():
 
 
 def test_ladder():
-    assert ladder(4) == [Level(h, c) for h, c in DEFAULT_LADDER[-4:]]
+    assert ladder(3) == [Level(*sizes) for sizes in DEFAULT_LADDER[-3:]]
     lv = ladder([(1.0, 0.5), 2.0, (1.41, 0.71)])
     assert [x.h_channel for x in lv] == [2.0, 0.71, 0.5]  # coarse to fine
+    lv = ladder([(1.0, 0.5, 0.25), (1.0, 0.5), (1.41, 0.71, 0.35)])
+    assert [x.edge_size for x in lv] == [0.35, None, 0.25]
+    assert lv[-1].tag() == "h1_hc0.5_he0.25" and lv[1].tag() == "h1_hc0.5"
+    with pytest.raises(DesignError, match="edge_size"):
+        Level(1.0, 0.5, 0.0)
+
+
+def test_parse_levels_with_edges():
+    from cupflow.cli.study import parse_levels
+
+    assert parse_levels("2:1,1:0.5:0.25,3") == [(2.0, 1.0), (1.0, 0.5, 0.25), (3.0, 3.0)]
+    assert parse_levels("4") == 4
 
 
 def test_study_help():

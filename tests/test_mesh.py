@@ -184,6 +184,33 @@ def test_cup_h_channel_refines_the_channel(tmp_path):
     assert abs(errors["channel"]) <= C_TOL["channel"] * 0.7**2
 
 
+def test_cup_h_edge_refines_only_near_the_singular_edges(tmp_path):
+    d = PRESETS["design3"]
+    plain = build_cup_mesh(d, tmp_path / "a.msh", h=2.5, h_channel=1.25)
+    same = build_cup_mesh(d, tmp_path / "s.msh", h=2.5, h_channel=1.25, h_edge=3.0)  # >= h: off
+    fine = build_cup_mesh(d, tmp_path / "b.msh", h=2.5, h_channel=1.25, h_edge=0.6)
+    assert (same.nodes, same.tetrahedra) == (plain.nodes, plain.tetrahedra)
+    assert fine.tetrahedra > 1.3 * plain.tetrahedra
+    errors = relative_errors(tmp_path / "b.msh", d)
+    assert abs(errors["volume"]) <= C_TOL["volume"] * 2.5**2
+    # the fine elements hug the edges: at the chamber's rim they shrink, at the ceiling's centre far less
+    dims = geometry.dimensions(d)
+
+    def medians(path: Path) -> tuple[float, float]:
+        xyz, tets, _tris, _tags = read_msh22(path)
+        edge_len = np.linalg.norm(xyz[tets[:, 0]] - xyz[tets[:, 1]], axis=1)
+        centre = xyz[tets].mean(axis=1)
+        r = np.hypot(centre[:, 0] / dims.a, centre[:, 1] / dims.b)
+        near_rim = (np.abs(centre[:, 2] - d.H4) < 0.5) & (np.abs(r - 1) < 0.05)
+        ceiling_centre = (np.abs(centre[:, 2] - d.H4) < 1.0) & (r < 0.3)
+        return float(np.median(edge_len[near_rim])), float(np.median(edge_len[ceiling_centre]))
+
+    rim_plain, centre_plain = medians(tmp_path / "a.msh")
+    rim_fine, centre_fine = medians(tmp_path / "b.msh")
+    assert rim_fine < 0.6 * rim_plain
+    assert rim_fine / rim_plain < 0.8 * centre_fine / centre_plain
+
+
 def test_cup_polyline_outline(tmp_path):
     d = PRESETS["design1"]
     info = build_cup_mesh(d, tmp_path / "p.msh", h=2.0, curves="polyline", netgen=False)
@@ -194,7 +221,12 @@ def test_cup_polyline_outline(tmp_path):
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [({"h": 0.0}, "h = 0.0"), ({"h": 1.0, "h_channel": -1.0}, "h_channel"), ({"curves": "bezier"}, "bezier")],
+    [
+        ({"h": 0.0}, "h = 0.0"),
+        ({"h": 1.0, "h_channel": -1.0}, "h_channel"),
+        ({"curves": "bezier"}, "bezier"),
+        ({"h_edge": 0.0}, "h_edge"),
+    ],
 )
 def test_cup_bad_arguments_raise_mesh_error(tmp_path, kwargs, match):
     with pytest.raises(MeshError, match=match):

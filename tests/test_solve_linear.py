@@ -77,7 +77,8 @@ def test_sphere_umfpack64_gives_the_mumps_answer(sphere_mesh):
 @pytest.fixture(scope="module")
 def design1_report(tmp_path_factory):
     keep = tmp_path_factory.mktemp("keep") / "kept files"
-    return solve(preset("design1"), [2.0, 9.0, 16.0], fidelity=Fidelity(mesh_size=2.0), keep=keep), keep
+    uniform = Fidelity(mesh_size=2.0, channel_size=None, edge_size=None)  # coarse and fast, not production
+    return solve(preset("design1"), [2.0, 9.0, 16.0], fidelity=uniform, keep=keep), keep
 
 
 def test_design1_coarse(design1_report):
@@ -160,7 +161,11 @@ def test_solve_cases_returns_failed_results(tmp_path):
     broken.mkdir()
     (broken / "linear.edp").write_text('{% extends "base.edp" %}\n{% block loads %}\nexit(7);\n{% endblock %}\n')
     report = solve_cases(
-        preset("design1"), [2.0, 16.0], fidelity=Fidelity(mesh_size=3.0), templates=broken, workdir=tmp_path / "w"
+        preset("design1"),
+        [2.0, 16.0],
+        fidelity=Fidelity(mesh_size=3.0, channel_size=None, edge_size=None),
+        templates=broken,
+        workdir=tmp_path / "w",
     )
     assert [r.status for r in report.results] == ["failed", "failed"]
     assert "exited with code 7" in report.results[0].reason
@@ -169,3 +174,19 @@ def test_solve_cases_returns_failed_results(tmp_path):
 def test_timeout_kills_freefem(sphere_mesh, tmp_path):
     with pytest.raises(SolveError, match="did not finish within"):
         solve_mesh(sphere_mesh[0.7], [1.0], V0=1e6, area=1.0, timeout=0.05, workdir=tmp_path)
+
+
+def test_fidelity_edge_size_is_checked_and_kept_out_of_old_ids():
+    from cupflow.design import Substrate
+    from cupflow.errors import DesignError
+    from cupflow.ids import case_id
+
+    plain = Fidelity(mesh_size=1.0, channel_size=0.5, edge_size=None)
+    assert "edge_size" not in plain.params()  # ids of meshes without edge refinement are unchanged
+    edged = Fidelity(mesh_size=1.0, channel_size=0.5, edge_size=0.25)
+    assert edged.params()["edge_size"] == 0.25 and edged.h_edge == 0.25
+    d = preset("design1")
+    assert case_id(d, Substrate(), 16.0, plain) != case_id(d, Substrate(), 16.0, edged)
+    for bad in (0.0, -1.0, float("nan"), 0.01, True):
+        with pytest.raises(DesignError, match="edge_size"):
+            Fidelity(edge_size=bad)

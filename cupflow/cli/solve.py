@@ -55,28 +55,88 @@ def parse_extent(text: str) -> float | None:
 @design_options
 @click.option("--loads", default="2,9,16", show_default=True, help="Input pressures p_in in kPa, comma separated.")
 @click.option("--fidelity", type=click.Choice(FIDELITIES), default="linear", show_default=True)
-@click.option("--mesh-size", type=float, default=None, help="Element size in mm (default: the fidelity's production size).")
+@click.option(
+    "--mesh-size",
+    type=float,
+    default=None,
+    help="Element size in mm (default: the production sizes; alone, a uniform mesh of this size).",
+)
 @click.option("--channel-size", type=float, default=None, help="Element size on the channel walls in mm.")
-@click.option("--element", type=click.Choice(ELEMENTS), default="p2p1", show_default=True,
-              help="p2p1: Taylor-Hood mixed displacement-pressure; p2: plain P2 displacement.")
+@click.option(
+    "--edge-size",
+    type=float,
+    default=None,
+    help="Element size in mm along the singular edges: the chamber's rim, the base ring's "
+    "and the channel's edges (default: the production size).",
+)
+@click.option(
+    "--element",
+    type=click.Choice(ELEMENTS),
+    default="p2p1",
+    show_default=True,
+    help="p2p1: Taylor-Hood mixed displacement-pressure; p2: plain P2 displacement.",
+)
 @click.option("--solver", type=click.Choice(SOLVERS), default="mumps", show_default=True, help="Sparse direct solver.")
 @click.option("--substrate", type=click.Choice(["rigid", "soft"]), default="rigid", show_default=True)
 @click.option("--slab-size", type=float, default=120.0, show_default=True, help="Soft slab's side in mm.")
 @click.option("--slab-thickness", type=float, default=5.0, show_default=True, help="Soft slab's thickness in mm.")
-@click.option("--slab-stiffness", type=float, default=1.0, show_default=True,
-              help="Soft slab's modulus over the body's (Ecoflex 00-30 = 1).")
-@click.option("--slab-extent", default=str(DEFAULT_SLAB_EXTENT), show_default=True, metavar="MM|full",
-              help="Model the slab this far beyond the body's outline, or the full slab.")
+@click.option(
+    "--slab-stiffness",
+    type=float,
+    default=1.0,
+    show_default=True,
+    help="Soft slab's modulus over the body's (Ecoflex 00-30 = 1).",
+)
+@click.option(
+    "--slab-extent",
+    default=str(DEFAULT_SLAB_EXTENT),
+    show_default=True,
+    metavar="MM|full",
+    help="Model the slab this far beyond the body's outline, or the full slab.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON list, one object per load.")
-@click.option("--keep", type=click.Path(file_okay=False), default=None,
-              help="Keep the .edp, mesh, log and VTU displacement fields in this folder.")
-@click.option("--templates", type=click.Path(file_okay=False, exists=True), default=None,
-              help="Folder of .edp templates overriding the packaged ones.")
+@click.option(
+    "--keep",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Keep the .edp, mesh, log and VTU displacement fields in this folder.",
+)
+@click.option(
+    "--templates",
+    type=click.Path(file_okay=False, exists=True),
+    default=None,
+    help="Folder of .edp templates overriding the packaged ones.",
+)
 @click.option("--timeout", type=float, default=None, help="Give up on FreeFEM after this many seconds.")
 @friendly
-def solve(preset_name, R, W, H1, H2, H3, H4, N, A, L, loads, fidelity, mesh_size, channel_size, element, solver,  # type: ignore[no-untyped-def]
-          substrate, slab_size, slab_thickness, slab_stiffness, slab_extent, as_json, keep, templates,
-          timeout) -> None:
+def solve(
+    preset_name,
+    R,
+    W,
+    H1,
+    H2,
+    H3,
+    H4,
+    N,
+    A,
+    L,
+    loads,
+    fidelity,
+    mesh_size,
+    channel_size,
+    edge_size,  # type: ignore[no-untyped-def]
+    element,
+    solver,
+    substrate,
+    slab_size,
+    slab_thickness,
+    slab_stiffness,
+    slab_extent,
+    as_json,
+    keep,
+    templates,
+    timeout,
+) -> None:
     """Solve one design at its loads and print p_in, dV, dP and F.
 
     \b
@@ -90,19 +150,33 @@ def solve(preset_name, R, W, H1, H2, H3, H4, N, A, L, loads, fidelity, mesh_size
         preset_name, {"R": R, "W": W, "H1": H1, "H2": H2, "H3": H3, "H4": H4, "N": N, "A": A, "L": L}
     )
     load_values = parse_loads(loads)
-    fid_kwargs = {"name": fidelity, "element": element, "solver": solver, "channel_size": channel_size}
-    if mesh_size is not None:
-        fid_kwargs["mesh_size"] = mesh_size
+    fid_kwargs = {"name": fidelity, "element": element, "solver": solver}
+    if mesh_size is not None:  # a size of one's own: uniform unless the channel and edge sizes are given too
+        fid_kwargs.update(mesh_size=mesh_size, channel_size=None, edge_size=None)
+    if channel_size is not None:
+        fid_kwargs["channel_size"] = channel_size
+    if edge_size is not None:
+        fid_kwargs["edge_size"] = edge_size
     fid = Fidelity(**fid_kwargs)
     sub = Substrate(kind=substrate)
     if substrate == "soft":
-        sub = Substrate(kind="soft", slab_size=slab_size, slab_thickness=slab_thickness,
-                        stiffness_factor=slab_stiffness, extent=parse_extent(slab_extent))
+        sub = Substrate(
+            kind="soft",
+            slab_size=slab_size,
+            slab_thickness=slab_thickness,
+            stiffness_factor=slab_stiffness,
+            extent=parse_extent(slab_extent),
+        )
     from cupflow.solve import solve as run_solve
 
     report = run_solve(
-        design, load_values, fidelity=fid, substrate=sub, keep=keep,
-        templates=templates, timeout=timeout,
+        design,
+        load_values,
+        fidelity=fid,
+        substrate=sub,
+        keep=keep,
+        templates=templates,
+        timeout=timeout,
     )
     if as_json:
         click.echo(json.dumps([r.to_json() for r in report.results], indent=2))

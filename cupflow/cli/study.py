@@ -13,21 +13,25 @@ from cupflow.design import PRESETS, preset
 from cupflow.result import ELEMENTS, FIDELITIES, SOLVERS, Fidelity
 
 
-def parse_levels(text: str | None) -> int | list[tuple[float, float]] | None:
-    """'4' -> 4 (the ladder's 4 finest); '2:1,1.41:0.71,1' -> (mesh_size, channel_size) pairs."""
+def parse_levels(text: str | None) -> int | list[tuple[float, ...]] | None:
+    """'4' -> 4 (the ladder's 4 finest); '2:1,1.41:0.71,1:0.5:0.25' -> (mesh_size, channel_size[, edge_size])."""
     if text is None:
         return None
     text = text.strip()
     if text.isdigit():
         return int(text)
-    out = []
+    out: list[tuple[float, ...]] = []
     for part in text.split(","):
-        h, _, hc = part.strip().partition(":")
+        fields = part.strip().split(":")
         try:
-            out.append((float(h), float(hc) if hc else float(h)))
+            if not 1 <= len(fields) <= 3:
+                raise ValueError
+            sizes = tuple(float(v) for v in fields)
+            out.append(sizes if len(sizes) > 1 else (sizes[0], sizes[0]))
         except ValueError:
             raise click.BadParameter(
-                f"{part!r}: give a number of levels (4) or sizes in mm as mesh:channel pairs (2:1,1.41:0.71)."
+                f"{part!r}: give a number of levels (4) or sizes in mm as mesh:channel[:edge] "
+                "(2:1,1.41:0.71,1:0.5:0.25)."
             ) from None
     return out
 
@@ -52,14 +56,14 @@ def study() -> None:
     "--levels",
     default=None,
     metavar="K|SIZES",
-    help="Number of levels of the default ladder (2-5, default 5), or mesh:channel sizes in mm, "
-    "comma separated (2:1,1.41:0.71,1:0.5).",
+    help="Number of levels of the default ladder, or mesh:channel[:edge] sizes in mm, "
+    "comma separated (2:1,1.41:0.71,1:0.5:0.25).",
 )
 @click.option(
     "--extra",
     default=None,
     metavar="SIZES",
-    help="Candidate meshes (mesh:channel, comma separated) compared with the reference, not fitted.",
+    help="Candidate meshes (mesh:channel[:edge], comma separated) compared with the reference, not fitted.",
 )
 @click.option("--loads", default="2,9,16", show_default=True, help="Input pressures in kPa, comma separated.")
 @click.option("--elements", default=",".join(ELEMENTS), show_default=True, help="Element choices, comma separated.")
@@ -113,7 +117,9 @@ def convergence(
         what = "cached" if row.get("cached") else f"{row.get('seconds', float('nan')):.0f} s"
         status = row.get("status")
         click.echo(
-            f"  {row['element']:5} h {row['mesh_size']:g} / {row['channel_size']:g} mm: "
+            f"  {row['element']:5} h {row['mesh_size']:g} / {row['channel_size']:g}"
+            + (f" / {row['edge_size']:g}" if row.get("edge_size") else "")
+            + " mm: "
             f"{row.get('unknowns') or '-'} unknowns, {what}, {status}"
             + (f" ({row.get('reason')})" if status != "ok" else ""),
             err=True,
@@ -121,7 +127,7 @@ def convergence(
 
     extra_levels = parse_levels(extra) or []
     if isinstance(extra_levels, int):
-        raise click.BadParameter("--extra takes mesh:channel sizes (1:1,2:0.5), not a count.")
+        raise click.BadParameter("--extra takes mesh:channel[:edge] sizes (1:1,2:1:0.5), not a count.")
     df = convergence_study(
         design,
         Fidelity(name=fidelity, solver=solver),

@@ -33,7 +33,10 @@ from cupflow.sweep import EXECUTORS, default_workers, estimate, format_duration,
 )
 @click.option("--fidelity", type=click.Choice(FIDELITIES), default=None, help="Override the spec's fidelity.")
 @click.option(
-    "--mesh-size", type=click.FloatRange(min=0, min_open=True), default=None, help="Element size in mm (default 1.0)."
+    "--mesh-size",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="A uniform element size in mm (default: the production sizes 1.19 / 0.595 / 0.297).",
 )
 @click.option(
     "--substrate",
