@@ -51,11 +51,10 @@ FAKE_SOLVER_ENV = "CUPFLOW_FAKE_SOLVER"
 #: Set in every worker (and so in FreeFEM): one thread per worker, the pool gives the parallelism.
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
-#: Seconds per case used by ``--dry-run`` when there are no earlier results and no
-#: calibration solve is possible: one worker, default mesh size (1 mm).  Linear:
-#: measured by benchmarks/sweep_throughput.py on the 2-core development machine
-#: (26 s per design of 3 loads); hyperelastic: a conservative guess.
-DEFAULT_CASE_SECONDS = {"linear": 9.0, "hyperelastic": 300.0}
+#: Fallback estimate (s per case) when neither earlier results nor a calibration
+#: solve are available: benchmarks/solve_one.py at the production meshes
+#: (linear: about 105 s a design; hyperelastic at 1.0 mm: about 150 s a design).
+DEFAULT_CASE_SECONDS = {"linear": 35.0, "hyperelastic": 50.0}
 
 #: The parent kills a job that has not answered after ``timeout * GUARD_FACTOR + GUARD_GRACE_S``.
 GUARD_FACTOR = 1.2
