@@ -2,49 +2,15 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import matplotlib.image
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import HEIGHTS, synthetic_records  # noqa: F401
 
-from cupflow import Design, Fidelity, LoadResult, Substrate, plots
+from cupflow import plots
 from cupflow.cli import main
-from cupflow.store import case_record, read_results, write_records
-
-# Synthetic results: F = p (0.01 R + 0.02 H2 - 0.01 H1 + 0.005 W), soft = 0.8 rigid (R = 2.5 only).
-HEIGHTS = [(1.0, 4.0, 1.0, 1.0), (4.0, 1.0, 1.0, 1.0), (2.5, 2.0, 1.0, 1.5), (2.0, 2.0, 2.0, 1.0)]
-
-
-def _F(d, p):
-    return p * (0.01 * d.R + 0.02 * d.H2 - 0.01 * d.H1 + 0.005 * d.W)
-
-
-def synthetic_records():
-    designs = [
-        Design(R=R, W=W, H1=h[0], H2=h[1], H3=h[2], H4=h[3])
-        for R in (1.0, 2.0, 2.5)
-        for W in (1.0, 1.3)
-        for h in HEIGHTS
-    ]
-    designs[0] = dataclasses.replace(designs[0], name="design3")  # a label of its own
-    fid = Fidelity(mesh_size=2.0)
-    recs = []
-    for sub, factor in ((Substrate(), 1.0), (Substrate(kind="soft"), 0.8)):
-        for d in designs:
-            if sub.kind == "soft" and d.R != 2.5:
-                continue
-            for p in (2.0, 9.0, 16.0):
-                F = factor * _F(d, p)
-                dP = -F / (d.A * 1e-3)
-                res = LoadResult(p, "ok", dV_mm3=1.0, dP_kPa=dP, F_N=F, V0_mm3=d.V0)
-                recs.append(case_record(d, sub, fid, p, res))
-    # one failed case, which must not count
-    recs.append(
-        case_record(Design(R=1.5, W=1.0, H1=1, H2=4, H3=1, H4=1), Substrate(), fid, 16.0, None, reason="timed out")
-    )
-    return recs
+from cupflow.store import read_results, write_records
 
 
 @pytest.fixture(scope="module")
