@@ -410,6 +410,19 @@ def _signal_name(code: int) -> str:
         return f"signal {-code}"
 
 
+def _ignore_sigpipe() -> None:
+    """A worker that dies leaves its pipes broken: the parent must get EPIPE, not die of SIGPIPE.
+
+    Python ignores SIGPIPE at start-up, but an extension loaded in the same
+    process may have restored the default (seen once in the test suite: the
+    parent killed by SIGPIPE while a crashed worker's pool was torn down).
+    """
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGPIPE, signal.SIG_IGN)
+
+
 def _kill_tree(pid: int) -> None:
     """SIGKILL a worker and whatever it started (FreeFEM)."""
     try:
@@ -659,6 +672,7 @@ def run_sweep(
     implies Dask.  Jobs that crash, hang past their guard or return garbage
     are stored as failed records; the sweep goes on.
     """
+    _ignore_sigpipe()
     workers = workers or default_workers()
     if workers < 1:
         raise SpecError(f"-j {workers}: give at least one worker.")
