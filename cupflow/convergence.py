@@ -144,7 +144,13 @@ def as_levels(levels: Iterable[Level | tuple[float, ...] | float]) -> list[Level
             if len(sizes) not in (2, 3):
                 raise DesignError(f"level {lv!r}: give mesh_size, channel_size and optionally edge_size.")
             h, c, e = (*sizes, None)[:3]
-            out.append(Level(float(h), None if c is None else float(c), None if e is None else float(e)))
+            out.append(
+                Level(
+                    float(h),  # type: ignore[arg-type]
+                    None if c is None else float(c),
+                    None if e is None else float(e),
+                )
+            )
     if len({(lv.mesh_size, lv.h_channel, lv.edge_size) for lv in out}) != len(out):
         raise DesignError("the levels repeat a set of mesh sizes.")
     return sorted(out, key=_coarse_first)
