@@ -47,8 +47,9 @@ def test_every_command_is_in_the_readme(name, cmd):
 
 
 def test_readme_opens_with_the_two_commands():
-    head = README.split("```", 2)[1]
-    assert "make install demo" in head and "make install test" in head
+    blocks = README.split("```")
+    assert blocks[1].strip() == "sh\nmake install demo"
+    assert blocks[3].strip() == "sh\nmake install test"
     ci = (Path(__file__).parents[1] / ".ci" / "run").read_text()
     assert "make install test" in ci
 
