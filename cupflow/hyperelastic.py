@@ -39,7 +39,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cupflow import MODEL_VERSION, __version__, render, tools
+from cupflow import render, tools
 from cupflow.errors import RenderError, SolveError
 from cupflow.labels import SURFACES
 from cupflow.result import P0_KPA, Fidelity, LoadResult, SolveReport, attachment_force
@@ -265,9 +265,6 @@ def hyperelastic_context(
     plugin, _sym = render.SOLVER_PLUGINS[solver]
     o = asdict(options)
     ctx: dict[str, Any] = {
-        "cupflow_version": __version__,
-        "model_version": MODEL_VERSION,
-        "template_name": TEMPLATE,
         "mesh_file": render.fname(mesh_file, quote=False),
         "result_file": render.fname(result_file, quote=False),
         "solver_plugin": plugin,
@@ -301,19 +298,7 @@ def hyperelastic_context(
 
 def render_hyperelastic(templates: str | os.PathLike[str] | None = None, **kwargs: Any) -> str:
     """The hyperelastic script (arguments: :func:`hyperelastic_context`)."""
-    import jinja2
-
-    ctx = hyperelastic_context(**kwargs)
-    try:
-        return render.environment(templates).get_template(TEMPLATE).render(**ctx)
-    except RenderError:
-        raise
-    except jinja2.UndefinedError as err:
-        raise RenderError(f"template {TEMPLATE}: a value is missing: {err.message}") from err
-    except jinja2.TemplateError as err:
-        lineno = getattr(err, "lineno", None)
-        where = f" line {lineno}" if lineno else ""
-        raise RenderError(f"template {TEMPLATE}{where}: {err}") from err
+    return render.render(TEMPLATE, hyperelastic_context(**kwargs), templates)
 
 
 # Result file ----------------------------------------------------------------------
