@@ -14,7 +14,8 @@ Durability.  Next to ``results.h5`` lives ``results.h5.journal.jsonl``: one
 JSON line per record, appended and ``fsync``-ed *before* the HDF5 append.  A
 case is durable once its journal line is on disk.  The HDF5 file is opened
 only for the few milliseconds of each append, flushed and closed after it, and
-the append is bracketed by a marker file ``results.h5.dirty``.  A ``kill -9``
+the journal line and the HDF5 append are bracketed by a marker file
+``results.h5.dirty``.  A ``kill -9``
 during an append (the marker is left behind) or any damage makes
 :meth:`ResultsStore.recover` rebuild the HDF5 file from the journal (into a
 temporary file, then an atomic rename); a file lagging the journal is caught
@@ -464,21 +465,24 @@ class ResultsStore:
                 f"unknown record field(s) {', '.join(sorted(unknown))}; columns are {', '.join(COLUMN_NAMES)}."
             )
         records = _clean(records)
-        _journal_append(self.journal, records)
-        self._h5_write(records)
-
-    def _h5_write(self, records: Sequence[Mapping[str, Any]]) -> None:
-        # The marker brackets the HDF5 write: found later, it means the write was cut
-        # short (kill -9, power loss) and the file is rebuilt from the journal.
+        # The marker brackets the journal line and the HDF5 write: found later, it
+        # means they were cut short (kill -9, power loss), the journal is the truth
+        # (readers use it) and the file is rebuilt from it.  Touched before the
+        # journal line, so a kill between the two never leaves the HDF5 file
+        # silently behind its journal.
         dirty = dirty_path(self.path)
         dirty.touch()
+        _journal_append(self.journal, records)
+        self._h5_write(records)
+        dirty.unlink()
+
+    def _h5_write(self, records: Sequence[Mapping[str, Any]]) -> None:
         try:
             _h5_append(self.path, records)
         except StoreError:
             raise
         except Exception:  # a damaged HDF5 file: rebuild it from the journal
             self._rebuild(_read_journal(self.journal))
-        dirty.unlink()
 
     def recover(self) -> str:
         """Bring the HDF5 file in line with the journal; return what was done (for logs/tests)."""
@@ -518,7 +522,9 @@ class ResultsStore:
         if n == len(journal):
             return "ok"
         if n < len(journal):
+            dirty.touch()
             self._h5_write(journal[n:])
+            dirty.unlink()
             return f"appended {len(journal) - n} journal record(s)"
         # The journal is behind (deleted or from elsewhere): rewrite it from the HDF5 file.
         tmp = jpath.with_name(jpath.name + ".tmp")
