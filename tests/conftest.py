@@ -39,3 +39,31 @@ def synthetic_records():
         case_record(Design(R=1.5, W=1.0, H1=1, H2=4, H3=1, H4=1), Substrate(), fid, 16.0, None, reason="timed out")
     )
     return recs
+
+
+# Two fidelities: linear and hyperelastic F per design, for the agreement statistics.
+LINEAR = Fidelity(name="linear", mesh_size=2.0)
+HYPERELASTIC = Fidelity(name="hyperelastic")
+
+
+def numbered_design(i):
+    """Design number i (distinct parameters for i = 0..29)."""
+    return Design(R=1.0, W=1.0, H1=1.0 + 0.1 * i, H2=2.0, H3=1.0, H4=1.0)
+
+
+def two_fidelity_records(linear, hyperelastic, load=16.0, *, failed=()):
+    """Records of designs ``numbered_design(i)`` with F = linear[i] / hyperelastic[i] at ``load``.
+
+    ``linear`` and ``hyperelastic`` map a design number to F (N); ``failed`` lists
+    (fidelity name, design number) pairs stored as failed cases at ``load``.
+    """
+    recs = []
+    for fid, table in ((LINEAR, linear), (HYPERELASTIC, hyperelastic)):
+        for i, F in table.items():
+            d = numbered_design(i)
+            res = LoadResult(load, "ok", dV_mm3=1.0, dP_kPa=-F / (d.A * 1e-3), F_N=F, V0_mm3=d.V0)
+            recs.append(case_record(d, Substrate(), fid, load, res))
+    for name, i in failed:
+        fid = LINEAR if name == "linear" else HYPERELASTIC
+        recs.append(case_record(numbered_design(i), Substrate(), fid, load, None, reason="timed out"))
+    return recs

@@ -1,4 +1,4 @@
-"""Ranking and trends, on a small synthetic results file written through the store API."""
+"""Ranking, trends and the screening agreement, on small synthetic results files written through the store API."""
 
 from __future__ import annotations
 
@@ -6,12 +6,13 @@ import json
 
 import pytest
 from click.testing import CliRunner
-from conftest import HEIGHTS, synthetic_records  # noqa: F401
+from conftest import HEIGHTS, LINEAR, numbered_design, synthetic_records, two_fidelity_records  # noqa: F401
 
-from cupflow.analysis import match_designs, paired_substrates, rank, trends
+from cupflow import Substrate
+from cupflow.analysis import agreement, match_designs, paired_substrates, rank, trends
 from cupflow.cli import main
 from cupflow.errors import SpecError
-from cupflow.store import read_results, write_records
+from cupflow.store import case_record, read_results, write_records
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +117,10 @@ def test_cli_export(results, tmp_path):
     assert r.exit_code == 2 and "--csv" in r.output
 
 
-@pytest.mark.parametrize("command", [["rank"], ["trends"], ["export", "--csv"], ["plot", "parallel", "-o", "f.png"]])
+@pytest.mark.parametrize(
+    "command",
+    [["rank"], ["trends"], ["export", "--csv"], ["plot", "parallel", "-o", "f.png"], ["results", "agreement"]],
+)
 @pytest.mark.parametrize(
     ("make", "words"),
     [
@@ -135,7 +139,8 @@ def test_cli_bad_results_file(tmp_path, monkeypatch, command, make, words):
     elif make == "text":
         with open("r.h5", "w") as fh:
             fh.write("not hdf5")
-    args = [*command[:2], "r.h5", *command[2:]] if command[0] == "plot" else [command[0], "r.h5", *command[1:]]
+    grouped = command[0] in ("plot", "results")
+    args = [*command[:2], "r.h5", *command[2:]] if grouped else [command[0], "r.h5", *command[1:]]
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 1, r.output
     assert words in r.output and "Traceback" not in r.output
@@ -160,3 +165,106 @@ def test_best_of_an_earlier_file_selects_the_top_designs(results):
             best_of=results,
             best=1,
         )
+
+
+# Screening agreement (linear against hyperelastic) -------------------------------------------
+
+
+def _frame(tmp_path, records, name="two.h5"):
+    path = tmp_path / name
+    write_records(path, records)
+    return read_results(path)
+
+
+def test_agreement_of_a_monotone_pair_over_a_subset_of_the_screened_designs(tmp_path):
+    linear = {i: 20.0 - i for i in range(20)}  # design i has linear rank i + 1
+    paired = [0, 1, 2, 4, 7, 12, 13, 14, 15, 16, 17, 19]  # linear ranks 1 2 3 5 8 13 ... 18 20
+    hyper = {i: 3.0 * linear[i] + 1.0 for i in paired}
+    a = agreement(_frame(tmp_path, two_fidelity_records(linear, hyper)))
+    assert (a.load_kPa, a.substrate, a.n_pairs, a.n_screened) == (16.0, "rigid", 12, 20)
+    assert a.spearman_rho == pytest.approx(1.0) and a.kendall_tau == pytest.approx(1.0)
+    assert (a.top, a.top_overlap, a.top_trivial) == (10, 10, False)
+    # the hyperelastic top 10 of the pairs are linear ranks 1 2 3 5 8 13 14 15 16 17 (over all 20)
+    assert a.k_needed == 17
+    assert list(a.pairs["rank_linear"]) == [i + 1 for i in paired]
+    assert list(a.pairs["rank_hyperelastic"]) == list(range(1, 13))
+
+
+def test_agreement_of_a_reversed_order(tmp_path):
+    linear = {i: 12.0 - i for i in range(12)}
+    a = agreement(_frame(tmp_path, two_fidelity_records(linear, {i: -f for i, f in linear.items()})))
+    assert a.spearman_rho == pytest.approx(-1.0) and a.kendall_tau == pytest.approx(-1.0)
+    # top 10 linear = ranks 1..10, top 10 hyperelastic = linear ranks 3..12
+    assert a.top_overlap == 8 and a.k_needed == 12
+
+
+def _hand_table():
+    # linear F: d0 5, x 4.5, d1 4, x 3.5, d2 3, d3 2, d4 1, x 0.5 (x: screened only)
+    linear = {0: 5.0, 5: 4.5, 1: 4.0, 6: 3.5, 2: 3.0, 3: 2.0, 4: 1.0, 7: 0.5}
+    hyper = {0: 4.0, 1: 5.0, 2: 1.0, 3: 3.0, 4: 2.0}  # hyperelastic order d1 d0 d3 d4 d2
+    return linear, hyper
+
+
+def test_agreement_against_hand_computed_values(tmp_path):
+    df = _frame(tmp_path, two_fidelity_records(*_hand_table()))
+    a = agreement(df, top=3)
+    # ranks within the pairs, linear 1 2 3 4 5 against hyperelastic 2 1 5 3 4: sum d^2 = 8
+    assert a.n_pairs == 5 and a.n_screened == 8
+    assert a.spearman_rho == pytest.approx(1 - 6 * 8 / (5 * (25 - 1)))  # 0.6
+    assert a.kendall_tau == pytest.approx((7 - 3) / 10)  # 3 discordant pairs of 10
+    # top 3: linear {d0 d1 d2}, hyperelastic {d1 d0 d3}; linear ranks over all 8: d1 3, d0 1, d3 6
+    assert (a.top, a.top_overlap, a.k_needed) == (3, 2, 6)
+    # fewer pairs than the top asked: the top sets are every pair, the overlap is trivially complete
+    a = agreement(df)
+    assert (a.top_requested, a.top, a.top_overlap, a.top_trivial, a.k_needed) == (10, 5, 5, True, 7)
+    doc = json.loads(json.dumps(a.to_json()))
+    assert doc["k_needed"] == 7 and len(doc["pairs"]) == 5 and doc["pairs"][0]["design"] == numbered_design(1).label()
+
+
+def test_agreement_leaves_failures_out_and_counts_them(tmp_path):
+    linear, hyper = _hand_table()
+    failed = [("hyperelastic", 5), ("hyperelastic", 6), ("linear", 9)]  # two screened-only, one new design
+    recs = two_fidelity_records(linear, {**hyper, 9: 9.0}, failed=failed)
+    # a failed case at another load is not counted at 16 kPa
+    recs.append(case_record(numbered_design(0), Substrate(), LINEAR, 2.0, None, reason="boom"))
+    a = agreement(_frame(tmp_path, recs), top=3)
+    assert a.failed == {"linear": 1, "hyperelastic": 2}
+    # design 9 is only ok at the hyperelastic fidelity: not paired, not screened; the rest is as before
+    assert (a.n_pairs, a.n_screened, a.top_overlap, a.k_needed) == (5, 8, 2, 6)
+    assert a.spearman_rho == pytest.approx(0.6)
+
+
+def test_agreement_load_choice_and_errors(tmp_path):
+    linear, hyper = _hand_table()
+    recs = two_fidelity_records(linear, hyper) + two_fidelity_records(
+        {i: f / 8 for i, f in linear.items()}, {i: f / 8 for i, f in hyper.items()}, load=2.0
+    )
+    recs += two_fidelity_records({i: 1.0 + i for i in range(3)}, {}, load=30.0)  # linear only at 30 kPa
+    df = _frame(tmp_path, recs)
+    assert agreement(df).load_kPa == 16.0  # the largest load at both fidelities
+    assert agreement(df, 2.0, top=3).k_needed == 6
+    with pytest.raises(SpecError, match="at 5 kPa; such loads are 2, 16 kPa"):
+        agreement(df, 5.0)
+    with pytest.raises(SpecError, match="found 8 linear and 0 hyperelastic"):
+        agreement(_frame(tmp_path, two_fidelity_records(linear, {}), "lin.h5"))
+    with pytest.raises(SpecError, match="--top 0"):
+        agreement(df, top=0)
+    # a second linear mesh size for the same designs: ambiguous
+    extra = [dict(r, case_id=r["case_id"] + "x", mesh_size=1.0) for r in two_fidelity_records(linear, {})]
+    with pytest.raises(SpecError, match=r"several ok linear results at 16 kPa \(mesh sizes 1, 2 mm\)"):
+        agreement(_frame(tmp_path, two_fidelity_records(linear, hyper) + extra, "dup.h5"))
+
+
+def test_cli_results_agreement(tmp_path):
+    path = tmp_path / "two.h5"
+    write_records(path, two_fidelity_records(*_hand_table()))
+    r = CliRunner().invoke(main, ["results", "agreement", str(path), "--top", "3"])
+    assert r.exit_code == 0, r.output
+    assert "5 designs at both fidelities, of 8 screened" in r.output
+    assert "Spearman rho     0.6000" in r.output and "Kendall tau      0.4000" in r.output
+    assert "top-3 overlap   2 of 3" in r.output and "K_needed         6" in r.output
+    r = CliRunner().invoke(main, ["results", "agreement", str(path), "--load", "16", "--json"])
+    doc = json.loads(r.stdout)
+    assert doc["spearman_rho"] == pytest.approx(0.6) and doc["top_trivial"] is True and doc["k_needed"] == 7
+    r = CliRunner().invoke(main, ["results", "agreement", str(path), "--load", "9"])
+    assert r.exit_code == 1 and "no ok results at both fidelities at 9 kPa" in r.output

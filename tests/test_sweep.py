@@ -1,4 +1,4 @@
-"""Sweeps: plans, sampling, the dispatch loop (crashes, hangs, garbage), resume, Dask, the CLI.
+"""Sweeps: plans, sampling, two-stage studies, the dispatch loop (crashes, hangs, garbage), resume, Dask, the CLI.
 
 The orchestration tests use fake solvers defined below, selected in the
 workers through the CUPFLOW_FAKE_SOLVER testing hook.  One test runs real
@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -26,7 +27,19 @@ from cupflow.cli import main
 from cupflow.errors import SolveError, SpecError
 from cupflow.result import attachment_force, boyle_dP
 from cupflow.store import journal_path, read_results, write_records
-from cupflow.sweep import FAKE_SOLVER_ENV, Job, JobOutcome, job_records, make_plan, run_sweep, stratified_sample
+from cupflow.sweep import (
+    FAKE_SOLVER_ENV,
+    SCREENING_FIDELITY_KW,
+    Job,
+    JobOutcome,
+    job_records,
+    make_plan,
+    make_screening_plan,
+    refine_plan,
+    run_sweep,
+    run_two_stage,
+    stratified_sample,
+)
 
 HERE = Path(__file__).parent
 ROOT = HERE.parent
@@ -45,6 +58,20 @@ H2 = 2.0
 H3 = 1.0
 H4 = 1.0
 """  # 16 designs x 2 loads
+
+RANKED_SPEC = """
+[study]
+name = "ranked"
+loads_kPa = [2.0, 16.0]
+
+[parameters]
+R = [1.0, 1.25]
+W = 1.0
+H1 = [1.0, 1.5, 2.0, 2.5, 3.0, 3.5]
+H2 = 2.0
+H3 = 1.0
+H4 = 1.0
+"""  # 12 designs x 2 loads; fake_solve's F grows with R - H1, distinct for every design
 
 
 # Fake solvers (same signature as cupflow.solve.solve) -------------------------------------
@@ -83,6 +110,13 @@ def slow_solve(design, loads, **kw):
     return fake_solve(design, loads, **kw)
 
 
+def slow_refine_solve(design, loads, fidelity=None, **kw):
+    """fake_solve, slowed down at the hyperelastic fidelity only (stage 2 of a two-stage sweep)."""
+    if fidelity is not None and fidelity.name == "hyperelastic":
+        time.sleep(float(os.environ.get("CUPFLOW_FAKE_DELAY", "0.5")))
+    return fake_solve(design, loads, fidelity=fidelity, **kw)
+
+
 def bad_solve(design, loads, **kw):
     """Misbehaves for R = 2, W = 1.3: raises (H1 1), garbage (H1 2), segfault (H1 3), hang (H1 4)."""
     if design.R == 2.0 and design.W == 1.3:
@@ -104,6 +138,13 @@ def bad_solve(design, loads, **kw):
 def spec(tmp_path):
     p = tmp_path / "small spec.toml"
     p.write_text(SPEC)
+    return p
+
+
+@pytest.fixture
+def ranked_spec(tmp_path):
+    p = tmp_path / "ranked spec.toml"
+    p.write_text(RANKED_SPEC)
     return p
 
 
@@ -187,6 +228,98 @@ def test_a_solver_error_fails_every_load():
     assert [r["status"] for r in recs] == ["failed", "failed"] and "code 1" in recs[0]["reason"]
 
 
+# Two-stage plans ---------------------------------------------------------------------------------
+
+
+def _expected_ranking(study):
+    """fake_solve's F at any load orders the designs by R - H1 (distinct here), best first."""
+    return sorted(study.designs, key=lambda d: d.H1 - d.R)
+
+
+def _store_in_process(path, plan):
+    """Store a plan's jobs solved by fake_solve in this process (no pool)."""
+    for job in plan.jobs:
+        write_records(path, job_records(job, JobOutcome(fake_solve(job.design, job.loads, fidelity=job.fidelity))))
+
+
+def test_screening_fidelity_and_its_overrides(tmp_path, ranked_spec):
+    study, path = load_study(ranked_spec), tmp_path / "r.h5"
+    assert make_screening_plan(study, path, refine_top=3).fidelity == Fidelity(**SCREENING_FIDELITY_KW)
+    plan = make_screening_plan(study, path, refine_top=3, mesh_size=1.5)
+    assert plan.fidelity == Fidelity(name=SCREENING_FIDELITY_KW["name"], mesh_size=1.5)
+    assert make_screening_plan(study, path, refine_top=3, fidelity="linear").fidelity == Fidelity()
+    assert make_screening_plan(study, path, refine_top=3, limit=4).n_cases == 8
+
+
+def test_refine_plan_picks_the_top_k_and_one_design_per_rank_stratum(tmp_path, ranked_spec):
+    study, path = load_study(ranked_spec), tmp_path / "r.h5"
+    screening = make_screening_plan(study, path, refine_top=3, agreement_sample=3)
+    # before stage 1 is stored the choice cannot be made: a provisional plan, for counting
+    plan, choice = refine_plan(screening, path, 3, 3)
+    assert choice.provisional and len(plan.designs) == 6 and plan.pending_cases == 12
+    assert "12 design(s) still to solve at 16 kPa" in choice.notes[0]
+    _store_in_process(path, screening)
+    ranking = _expected_ranking(study)
+    plan, choice = refine_plan(screening, path, 3, 3, seed=0)
+    assert not choice.provisional and choice.ranked == ranking and choice.load_kPa == 16.0
+    assert choice.top == ranking[:3]
+    # the sample: one design from each third of the ranking below the top 3 (ranks 4-6, 7-9, 10-12)
+    assert len(choice.sample) == 3
+    for stratum, d in zip((ranking[3:6], ranking[6:9], ranking[9:12]), choice.sample, strict=True):
+        assert d in stratum
+    assert [choice.rank_of(d) for d in choice.sample] == sorted(choice.rank_of(d) for d in choice.sample)
+    assert plan.designs == choice.top + choice.sample and plan.fidelity == Fidelity(name="hyperelastic")
+    assert plan.pending_cases == 12 and plan.skipped == 0 and choice.notes == []
+    # deterministic by the seed, and the seed matters
+    assert refine_plan(screening, path, 3, 3, seed=0)[1].sample == choice.sample
+    assert len({tuple(refine_plan(screening, path, 3, 3, seed=s)[1].sample) for s in range(8)}) > 1
+    # no sample by default; K and N clamped with a note
+    plan, choice = refine_plan(screening, path, 5)
+    assert plan.designs == ranking[:5] and choice.sample == []
+    plan, choice = refine_plan(screening, path, 10, 5)
+    assert choice.top == ranking[:10] and choice.sample == ranking[10:]
+    assert "--agreement-sample 5 is more than the 2 design(s) ranked below the top 10" in choice.notes[0]
+    plan, choice = refine_plan(screening, path, 20, 2)
+    assert plan.designs == ranking
+    assert choice.notes == [
+        "--refine-top 20 is more than the 12 ranked design(s): refining all 12",
+        "--agreement-sample 2 is more than the 0 design(s) ranked below the top 12: no sample",
+    ]
+
+
+def test_refine_plan_leaves_failed_screening_cases_unranked(tmp_path, ranked_spec):
+    study, path = load_study(ranked_spec), tmp_path / "r.h5"
+    screening = make_screening_plan(study, path, refine_top=2)
+    ranking = _expected_ranking(study)
+    best = next(j for j in screening.jobs if j.design == ranking[0])
+    recs = job_records(best, JobOutcome(None, "SolveError: boom"))
+    write_records(path, recs)
+    _store_in_process(path, make_screening_plan(study, path, refine_top=2))  # the other 11
+    plan, choice = refine_plan(screening, path, 2)
+    assert choice.ranked == ranking[1:] and choice.unranked == 1 and plan.designs == ranking[1:3]
+    assert "1 design(s) have no ok stage-1 result at 16 kPa (failed)" in choice.notes[0]
+
+
+@pytest.mark.parametrize(
+    ("kw", "words"),
+    [
+        ({"refine_top": 0}, "--refine-top 0: give the number of designs to refine, at least 1"),
+        ({"refine_top": 2, "agreement_sample": -1}, "--agreement-sample -1: give a number of designs, 0 or more"),
+        (
+            {"refine_top": 2, "fidelity": "hyperelastic"},
+            "--refine-top 2 cannot go with --fidelity hyperelastic",
+        ),
+    ],
+)
+def test_two_stage_refuses_bad_values(tmp_path, ranked_spec, kw, words):
+    with pytest.raises(SpecError, match=words):
+        make_screening_plan(load_study(ranked_spec), tmp_path / "r.h5", **kw)
+    if "fidelity" not in kw:
+        screening = make_screening_plan(load_study(ranked_spec), tmp_path / "r.h5", refine_top=1)
+        with pytest.raises(SpecError, match=words):
+            refine_plan(screening, tmp_path / "r.h5", kw["refine_top"], kw.get("agreement_sample", 0))
+
+
 # The dispatch loop ----------------------------------------------------------------------------
 
 
@@ -221,6 +354,64 @@ def test_crash_hang_garbage_and_errors_are_recorded_and_the_sweep_goes_on(tmp_pa
     df = read_results(path)
     assert len(df) == 16 and (df["status"] == "ok").all()
     assert len(read_results(path, superseded=True)) == 23
+
+
+def test_two_stage_stores_both_fidelities_and_resumes_without_solving_again(tmp_path, ranked_spec, fake):
+    fake("fake_solve")
+    study, path = load_study(ranked_spec), tmp_path / "r.h5"
+    ranking = _expected_ranking(study)
+    # as if killed after stage 1 and one job of stage 2
+    screening = make_screening_plan(study, path, refine_top=3, agreement_sample=2, seed=4)
+    assert run_sweep(screening, path, workers=2, progress=False).done == 24
+    second, choice = refine_plan(screening, path, 3, 2, seed=4)
+    _store_in_process(path, replace(second, jobs=second.jobs[:1]))
+    steps = []
+    summary = run_two_stage(
+        study,
+        path,
+        refine_top=3,
+        agreement_sample=2,
+        seed=4,
+        workers=2,
+        progress=False,
+        on_stage=lambda step, value: steps.append(step),
+    )
+    assert steps == ["screening", "selection", "refinement"]
+    assert (summary.screening.done, summary.screening.skipped) == (0, 24)
+    assert summary.refinement.designs == choice.designs and summary.refinement.top == ranking[:3]
+    assert (summary.refined.done, summary.refined.failed, summary.refined.skipped) == (8, 0, 2)
+    assert summary.refined.best["design"] == ranking[0].label()
+    # both fidelities side by side in one file, told apart by the fidelity column
+    df = read_results(path)
+    assert len(df) == 34 and df["case_id"].is_unique and (df["status"] == "ok").all()
+    lin, hyp = df[df["fidelity"] == "linear"], df[df["fidelity"] == "hyperelastic"]
+    assert len(lin) == 24 and (lin["mesh_size"] == SCREENING_FIDELITY_KW["mesh_size"]).all()
+    assert len(hyp) == 10 and (hyp["mesh_size"] == Fidelity(name="hyperelastic").mesh_size).all()
+    assert set(hyp["design"]) == {d.label() for d in choice.designs}
+    # again: nothing to do
+    again = run_two_stage(study, path, refine_top=3, agreement_sample=2, seed=4, workers=2, progress=False)
+    assert (again.screening.done, again.refined.done, again.refined.skipped) == (0, 0, 10)
+    assert len(read_results(path, superseded=True)) == 34
+    json.dumps(again.to_json())
+    # the agreement of the two stages (fake_solve ignores the fidelity: the same order); the 5 pairs
+    # are fewer than 10, so K_needed is the worst screening rank among them (the bottom stratum's)
+    from cupflow.analysis import agreement
+
+    a = agreement(df)
+    assert a.n_pairs == 5 and a.n_screened == 12 and a.spearman_rho == pytest.approx(1.0)
+    assert a.k_needed == max(choice.rank_of(d) for d in choice.designs) >= 9
+
+
+def test_two_stage_on_dask(tmp_path, ranked_spec, fake):
+    pytest.importorskip("distributed")
+    fake("fake_solve")
+    path = tmp_path / "r.h5"
+    study = load_study(ranked_spec)
+    summary = run_two_stage(
+        study, path, refine_top=2, limit=6, workers=2, executor="dask", processes=False, progress=False
+    )
+    assert (summary.screening.done, summary.refined.done) == (12, 4)
+    assert summary.refinement.top == _expected_ranking(replace(study, designs=study.designs[:6]))[:2]
 
 
 def test_dask_local_cluster(tmp_path, spec, fake):
@@ -305,6 +496,38 @@ def test_cli_sweep_with_dask_executor(tmp_path, spec, fake):
     assert "4 done, 0 failed" in r.output
 
 
+def test_cli_two_stage_sweep_dry_run_run_and_resume(tmp_path, ranked_spec, fake):
+    fake("fake_solve")
+    out = tmp_path / "r.h5"
+    base = ["sweep", str(ranked_spec), "--results", str(out), "-j", "2", "--no-progress", "--refine-top", "3"]
+    runner = CliRunner()
+    r = runner.invoke(main, [*base, "--agreement-sample", "3", "--dry-run", "--no-calibrate"])
+    assert r.exit_code == 0, r.output
+    lines = r.output.splitlines()
+    assert lines[1].startswith("stage 1 (screening, linear, mesh size 2 mm): 12 designs = 24 cases")
+    assert "chosen once stage 1 is stored" in r.output and "stage 2 (refinement, hyperelastic" in r.output
+    assert not out.exists()
+    r = runner.invoke(main, [*base, "--agreement-sample", "3"])
+    assert r.exit_code == 0, r.output
+    lines = r.stdout.splitlines()
+    assert lines[0].startswith("stage 1 (screening, linear, mesh size 2 mm): 24 done, 0 failed, 0 skipped")
+    assert lines[1].startswith("  best at 16 kPa: R1.25_W1_H1-2-1-1")
+    assert lines[2].startswith("stage 2 choice: the top 3 of 12 ranked by F at 16 kPa + 3 rank-stratified")
+    assert lines[3].startswith("stage 2 (refinement, hyperelastic, mesh size 1 mm): 12 done, 0 failed, 0 skipped")
+    r = runner.invoke(main, [*base, "--agreement-sample", "3", "--json"])
+    doc = json.loads(r.stdout)
+    assert (doc["screening"]["skipped"], doc["refinement"]["skipped"], doc["refinement"]["done"]) == (24, 12, 0)
+    assert doc["screening"]["fidelity"]["mesh_size"] == SCREENING_FIDELITY_KW["mesh_size"]
+    assert [row["screening_rank"] for row in doc["selection"]["top"]] == [1, 2, 3]
+    # K beyond the designs: clamped, and said
+    r = runner.invoke(main, [*base[:-1], "20"])
+    assert r.exit_code == 0, r.output
+    assert "note: --refine-top 20 is more than the 12 ranked design(s): refining all 12" in r.stdout
+    assert "stage 2 (refinement, hyperelastic, mesh size 1 mm): 12 done, 0 failed, 12 skipped" in r.stdout
+    df = read_results(out)
+    assert (df["fidelity"].value_counts() == 24).all()
+
+
 @pytest.mark.parametrize(
     ("args", "code", "words"),
     [
@@ -316,6 +539,14 @@ def test_cli_sweep_with_dask_executor(tmp_path, spec, fake):
         (["SPEC", "-o", "foreign.h5"], 1, "not a cupflow results file"),
         (["SPEC", "-o", "text.h5"], 1, "not an HDF5 file"),
         (["SPEC"], 2, "Missing option '-o'"),
+        (["SPEC", "-o", "r.h5", "--refine-top", "0"], 2, "'--refine-top': 0 is not in the range x>=1"),
+        (["SPEC", "-o", "r.h5", "--refine-top", "2", "--agreement-sample", "-1"], 2, "-1 is not in the range x>=0"),
+        (["SPEC", "-o", "r.h5", "--agreement-sample", "2"], 2, "--agreement-sample needs --refine-top"),
+        (
+            ["SPEC", "-o", "r.h5", "--refine-top", "2", "--fidelity", "hyperelastic"],
+            1,
+            "--refine-top 2 cannot go with --fidelity hyperelastic",
+        ),
     ],
 )
 def test_cli_sweep_bad_input(tmp_path, spec, fake, monkeypatch, args, code, words):
@@ -382,6 +613,49 @@ def test_kill_dash_9_mid_sweep_leaves_a_readable_file_and_a_rerun_completes(tmp_
     df = read_results(out, superseded=True)
     assert len(df) == 32 and df["case_id"].is_unique  # complete, and no case stored twice
     assert (df["status"] == "ok").all()
+
+
+def test_kill_dash_9_in_stage_2_keeps_stage_1_and_a_rerun_completes(tmp_path, ranked_spec):
+    psutil = pytest.importorskip("psutil")
+    out = tmp_path / "r.h5"
+    env = {
+        **os.environ,
+        FAKE_SOLVER_ENV: "test_sweep:slow_refine_solve",
+        "CUPFLOW_FAKE_DELAY": "0.5",
+        "PYTHONPATH": os.pathsep.join([str(HERE), str(ROOT), os.environ.get("PYTHONPATH", "")]),
+    }
+    cmd = [sys.executable, "-m", "cupflow", "sweep", str(ranked_spec), "-o", str(out), "-j", "2", "--no-progress"]
+    cmd += ["--refine-top", "4", "--agreement-sample", "4"]
+    proc = subprocess.Popen(cmd, env=env, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    children = []
+    try:
+        deadline = time.monotonic() + 60
+        while _journal_lines(out) < 24 + 2 and time.monotonic() < deadline and proc.poll() is None:
+            children = psutil.Process(proc.pid).children(recursive=True) or children
+            time.sleep(0.02)
+        assert proc.poll() is None, "the sweep ended before it could be killed"
+        children = psutil.Process(proc.pid).children(recursive=True) or children
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        for c in children:
+            try:
+                c.kill()
+            except psutil.Error:
+                pass
+        if proc.poll() is None:
+            proc.kill()
+    df = read_results(out)
+    lin, hyp = df[df["fidelity"] == "linear"], df[df["fidelity"] == "hyperelastic"]
+    assert len(lin) == 24 and (lin["status"] == "ok").all()  # stage 1 whole
+    k = len(hyp)
+    assert 2 <= k < 16
+    rerun = subprocess.run(cmd, env=env, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert rerun.returncode == 0, rerun.stderr
+    assert "stage 1 (screening, linear, mesh size 2 mm): 0 done, 0 failed, 24 skipped" in rerun.stdout, rerun.stdout
+    assert f"): {16 - k} done, 0 failed, {k} skipped" in rerun.stdout, rerun.stdout
+    df = read_results(out, superseded=True)
+    assert len(df) == 40 and df["case_id"].is_unique and (df["status"] == "ok").all()
 
 
 # A real sweep ---------------------------------------------------------------------------------------

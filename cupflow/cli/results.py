@@ -1,4 +1,4 @@
-"""Commands over a results file: ``rank``, ``trends``, ``plot``, ``export``."""
+"""Commands over a results file: ``rank``, ``trends``, ``plot``, ``export``, ``results agreement``."""
 
 from __future__ import annotations
 
@@ -224,3 +224,81 @@ def export(results, as_csv, output, all_records) -> None:  # type: ignore[no-unt
     text = export_csv(results, output, superseded=all_records)
     if output is None:
         click.echo(text, nl=False)
+
+
+@main.group("results")
+def results_group() -> None:
+    """Measurements across the fidelities of a results file.
+
+    \b
+    Example:
+        cupflow results agreement paper.h5
+    """
+
+
+@results_group.command("agreement")
+@_RESULTS
+@click.option(
+    "--load", type=float, default=None, help="Input pressure in kPa (default: the largest at both fidelities)."
+)
+@click.option(
+    "--substrate",
+    type=click.Choice(["rigid", "soft"]),
+    default=None,
+    help="Only this substrate (needed when the file holds both).",
+)
+@click.option(
+    "--top",
+    type=click.IntRange(min=1),
+    default=10,
+    show_default=True,
+    help="Size of the top sets compared (top overlap, K_needed).",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the statistics and the paired designs as JSON.")
+@friendly
+def results_agreement(results, load, substrate, top, as_json) -> None:  # type: ignore[no-untyped-def]
+    """How well the linear fidelity ranks the designs of RESULTS as the hyperelastic one does.
+
+    Pairs the designs with ok results at both fidelities at one load and
+    reports Spearman's rho and Kendall's tau of their F, the overlap of the
+    two top-10s among the pairs, and K_needed: the largest linear rank (over
+    every screened design) among the hyperelastic top 10, i.e. the smallest
+    `cupflow sweep --refine-top K` that would have refined all of them.
+    Failed cases are left out and counted.
+
+    \b
+    Example:
+        cupflow sweep workflows/paper.toml -o paper.h5 --refine-top 20 --agreement-sample 20
+        cupflow results agreement paper.h5
+        cupflow results agreement paper.h5 --load 9 --json
+    """
+    from cupflow.analysis import agreement, rank_json
+    from cupflow.store import read_results
+
+    a = agreement(read_results(results), load, substrate=substrate, top=top)
+    if as_json:
+        click.echo(json.dumps(a.to_json(), indent=2))
+        return
+
+    def coefficient(v: float | None) -> str:
+        return "n/a (fewer than 2 pairs or a constant F)" if v is None else f"{v:.4f}"
+
+    trivial = f" (trivial: {a.n_pairs} pairs, all in both)" if a.top_trivial else ""
+    click.echo(
+        f"at {a.load_kPa:g} kPa, {a.substrate} substrate: {a.n_pairs} designs at both fidelities, "
+        f"of {a.n_screened} screened (linear)"
+    )
+    click.echo(f"  Spearman rho     {coefficient(a.spearman_rho)}")
+    click.echo(f"  Kendall tau      {coefficient(a.kendall_tau)}")
+    click.echo(f"  top-{a.top} overlap   {a.top_overlap} of {a.top}{trivial}")
+    click.echo(
+        f"  K_needed         {a.k_needed} (the linear top {a.k_needed} holds the hyperelastic top {a.top} of the pairs)"
+    )
+    click.echo(f"  failed, left out linear {a.failed['linear']}, hyperelastic {a.failed['hyperelastic']} cases")
+    click.echo("")
+    click.echo(
+        _table(
+            rank_json(a.pairs),
+            ["rank_hyperelastic", "rank_linear", "design", "F_hyperelastic_N", "F_linear_N"],
+        )
+    )

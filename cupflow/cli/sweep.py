@@ -3,14 +3,41 @@
 from __future__ import annotations
 
 import json
+from typing import Any
 
 import click
 
 from cupflow.cli import main
 from cupflow.cli.common import friendly
 from cupflow.design import load_study
-from cupflow.result import FIDELITIES
-from cupflow.sweep import EXECUTORS, default_workers, estimate, format_duration, make_plan, run_sweep
+from cupflow.result import FIDELITIES, Fidelity
+from cupflow.sweep import (
+    EXECUTORS,
+    SCREENING_FIDELITY_KW,
+    Estimate,
+    Plan,
+    Refinement,
+    SweepSummary,
+    default_workers,
+    estimate,
+    format_duration,
+    make_plan,
+    make_screening_plan,
+    refine_plan,
+    refinement_fidelity,
+    run_sweep,
+    run_two_stage,
+    screening_fidelity,
+)
+
+
+def _fid_text(f: Fidelity) -> str:
+    sizes = [f"mesh size {f.mesh_size:g} mm"]
+    if f.channel_size is not None and f.channel_size != f.mesh_size:
+        sizes.append(f"{f.channel_size:g} on the channel")
+    if f.edge_size is not None:
+        sizes.append(f"{f.edge_size:g} on the edges")
+    return f"{f.name}, {', '.join(sizes)}"
 
 
 @main.command()
@@ -18,6 +45,7 @@ from cupflow.sweep import EXECUTORS, default_workers, estimate, format_duration,
 @click.option(
     "-o",
     "--output",
+    "--results",
     "output",
     required=True,
     type=click.Path(dir_okay=False),
@@ -48,7 +76,7 @@ from cupflow.sweep import EXECUTORS, default_workers, estimate, format_duration,
 @click.option(
     "--sample", type=click.IntRange(min=1), default=None, help="A sample of N designs, stratified over R and W."
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of --sample.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of --sample and --agreement-sample.")
 @click.option(
     "--best-of",
     type=click.Path(dir_okay=False, exists=True),
@@ -56,6 +84,23 @@ from cupflow.sweep import EXECUTORS, default_workers, estimate, format_duration,
     help="Only the designs ranked best (by F at the largest load) in this earlier results file.",
 )
 @click.option("--best", type=click.IntRange(min=1), default=5, show_default=True, help="How many of --best-of.")
+@click.option(
+    "--refine-top",
+    type=click.IntRange(min=1),
+    default=None,
+    metavar="K",
+    help="Two stages: screen every design at the screening fidelity "
+    f"({_fid_text(Fidelity(**SCREENING_FIDELITY_KW))}; --fidelity/--mesh-size override it), then solve the K best "
+    "by F at the largest load at the hyperelastic fidelity, into the same file.",
+)
+@click.option(
+    "--agreement-sample",
+    type=click.IntRange(min=0),
+    default=None,
+    metavar="N",
+    help="With --refine-top: N more designs for stage 2, one from each of N equal-count strata of the "
+    "screening ranking below the top K (drawn by --seed). Default 0.",
+)
 @click.option("--dry-run", is_flag=True, help="Print the plan and a time estimate; solve nothing.")
 @click.option(
     "--calibrate/--no-calibrate",
@@ -98,6 +143,8 @@ def sweep(  # type: ignore[no-untyped-def]
     seed,
     best_of,
     best,
+    refine_top,
+    agreement_sample,
     dry_run,
     calibrate,
     timeout,
@@ -114,6 +161,13 @@ def sweep(  # type: ignore[no-untyped-def]
     A design that crashes, hangs past --timeout or returns non-finite numbers
     is stored as failed with its reason, and the sweep goes on.
 
+    With --refine-top K the sweep runs in two stages into the same file:
+    stage 1 solves every selected design at the screening fidelity, stage 2
+    the K best of them by stage 1's F at the largest load (plus the
+    --agreement-sample N) at the hyperelastic fidelity with its production
+    mesh.  Rerunning resumes either stage.  `cupflow results agreement`
+    then measures how well the screening ranks the designs.
+
     \b
     Example:
         cupflow sweep workflows/paper.toml -o paper.h5 --sample 24 --seed 1 --dry-run
@@ -121,10 +175,37 @@ def sweep(  # type: ignore[no-untyped-def]
         cupflow sweep workflows/paper.toml -o paper.h5 --retry-failed
         cupflow sweep workflows/paper.toml -o soft.h5 --substrate soft --best-of paper.h5 --best 5
         cupflow sweep workflows/paper.toml -o paper.h5 --scheduler tcp://head:8786
+        cupflow sweep workflows/paper.toml --results paper.h5 --refine-top 20 --agreement-sample 20
     """
     if limit is not None and sample is not None:
         raise click.UsageError("--limit and --sample exclude each other: give one of them.")
+    if agreement_sample is not None and refine_top is None:
+        raise click.UsageError("--agreement-sample needs --refine-top: it adds designs to the second stage.")
     study = load_study(spec)
+    if refine_top is not None:
+        _two_stage(
+            study,
+            output,
+            counts={"refine_top": refine_top, "agreement_sample": agreement_sample or 0},
+            plan_options={
+                "fidelity": fidelity,
+                "mesh_size": mesh_size,
+                "limit": limit,
+                "sample": sample,
+                "seed": seed,
+                "retry_failed": retry_failed,
+                "timeout": timeout,
+                "substrate": substrate,
+                "best_of": best_of,
+                "best": best,
+            },
+            run={"workers": workers or default_workers(), "executor": executor, "scheduler": scheduler},
+            dry_run=dry_run,
+            calibrate=calibrate,
+            progress=progress,
+            as_json=as_json,
+        )
+        return
     plan = make_plan(
         study,
         output,
@@ -184,8 +265,12 @@ def sweep(  # type: ignore[no-untyped-def]
     if as_json:
         click.echo(json.dumps(summary.to_json(), indent=2))
         return
+    _echo_summary(f"{output}:", summary, output)
+
+
+def _echo_summary(head: str, summary: SweepSummary, output: str, indent: str = "") -> None:
     click.echo(
-        f"{output}: {summary.done} done, {summary.failed} failed, {summary.skipped} skipped "
+        f"{head} {summary.done} done, {summary.failed} failed, {summary.skipped} skipped "
         f"in {format_duration(summary.wall_s)}" + (f" ({summary.restarts} pool restart(s))" if summary.restarts else "")
     )
     for why in summary.failures[:5]:
@@ -195,6 +280,110 @@ def sweep(  # type: ignore[no-untyped-def]
     if summary.best:
         b = summary.best
         click.echo(
-            f"best at {b['p_in_kPa']:g} kPa: {b['design']} F = {b['F_N']:.4g} N "
+            f"{indent}best at {b['p_in_kPa']:g} kPa: {b['design']} F = {b['F_N']:.4g} N "
             f"(R {b['R']:g}, W {b['W']:g}, H {b['H1']:g}/{b['H2']:g}/{b['H3']:g}/{b['H4']:g} mm)"
         )
+
+
+def _stage_head(stage: int, fid: Fidelity) -> str:
+    return f"stage {stage} ({'screening' if stage == 1 else 'refinement'}, {_fid_text(fid)}):"
+
+
+def _echo_choice(choice: Refinement) -> None:
+    if choice.provisional:
+        click.echo(f"stage 2 choice: {'; '.join(choice.notes)}")
+        return
+    ranks = ", ".join(str(choice.rank_of(d)) for d in choice.sample)
+    click.echo(
+        f"stage 2 choice: the top {len(choice.top)} of {len(choice.ranked)} ranked by F at {choice.load_kPa:g} kPa"
+        + (f" + {len(choice.sample)} rank-stratified (screening ranks {ranks})" if choice.sample else "")
+    )
+    for note in choice.notes:
+        click.echo(f"  note: {note}")
+
+
+def _plan_json(plan: Plan, est: Estimate) -> dict[str, Any]:
+    return {
+        "designs": len(plan.designs),
+        "cases": plan.n_cases,
+        "skipped": plan.skipped,
+        "retried": plan.retried,
+        "jobs": len(plan.jobs),
+        "pending_cases": plan.pending_cases,
+        "fidelity": plan.fidelity.params(),
+        "seconds_per_case": est.seconds_per_case,
+        "estimate_source": est.source,
+        "estimate_wall_s": est.wall_s,
+    }
+
+
+def _two_stage(  # type: ignore[no-untyped-def]
+    study,
+    output,
+    *,
+    counts,
+    plan_options,
+    run,
+    dry_run,
+    calibrate,
+    progress,
+    as_json,
+) -> None:
+    """``sweep --refine-top``: the dry run, or both stages with a summary after each."""
+    workers = run["workers"]
+    if dry_run:
+        first = make_screening_plan(study, output, **counts, **plan_options)
+        second, choice = refine_plan(
+            first,
+            output,
+            counts["refine_top"],
+            counts["agreement_sample"],
+            seed=plan_options["seed"],
+            retry_failed=plan_options["retry_failed"],
+            timeout=plan_options["timeout"],
+        )
+        est1 = estimate(first, output, workers, calibrate=calibrate, timeout=plan_options["timeout"])
+        est2 = estimate(second, output, workers, calibrate=False)  # no hyperelastic solve just to estimate
+        if as_json:
+            doc = {
+                "study": study.name,
+                "loads_kPa": list(study.loads),
+                "substrate": first.study.substrate.params(),
+                "workers": workers,
+                "screening": _plan_json(first, est1),
+                "selection": choice.to_json(),
+                "refinement": _plan_json(second, est2),
+            }
+            click.echo(json.dumps(doc, indent=2))
+            return
+        click.echo(
+            f"study {study.name}: {len(study.loads)} loads ({', '.join(f'{p:g}' for p in study.loads)} kPa), "
+            f"{first.study.substrate.kind} substrate"
+        )
+        for stage, plan, est in ((1, first, est1), (2, second, est2)):
+            if stage == 2:
+                _echo_choice(choice)
+            click.echo(
+                f"{_stage_head(stage, plan.fidelity)} {len(plan.designs)} designs = {plan.n_cases} cases; "
+                f"already stored: {plan.skipped}; to run: {plan.pending_cases} cases in {len(plan.jobs)} jobs"
+                + (f" ({plan.retried} failed cases again)" if plan.retried else "")
+            )
+            click.echo(
+                f"  estimate: {format_duration(est.wall_s)} with {workers} worker(s), "
+                f"{est.seconds_per_case:.3g} s per case ({est.source}: {est.detail})"
+            )
+        return
+
+    def report(step: str, value: Any) -> None:
+        if as_json:
+            return
+        if step == "selection":
+            _echo_choice(value)
+        else:
+            stage = 1 if step == "screening" else 2
+            fid = screening_fidelity(plan_options["fidelity"], plan_options["mesh_size"])
+            _echo_summary(_stage_head(stage, fid if stage == 1 else refinement_fidelity()), value, output, "  ")
+
+    summary = run_two_stage(study, output, **counts, **plan_options, **run, progress=progress, on_stage=report)
+    if as_json:
+        click.echo(json.dumps(summary.to_json(), indent=2))
