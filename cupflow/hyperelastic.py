@@ -95,14 +95,17 @@ class Material:
 class NewtonOptions:
     """Newton and load-stepping controls (kPa for pressures)."""
 
-    rtol: float = 1e-9  # ||R|| / (||unit load|| * max(|p_in|, |dP|)) at convergence
-    vtol: float = 1e-11  # |Boyle residual| / V0 at convergence
-    max_iterations: int = 12
+    # ||R|| / (||unit load|| * max(|p_in|, |dP|)) at convergence: F has settled to about 1e-8
+    # relative well before (design1, h = 2: 1e-8 at a residual of 1e-6)
+    rtol: float = 1e-7
+    vtol: float = 1e-10  # |Boyle residual| / V0 at convergence
+    max_iterations: int = 30  # per load step, Newton and Broyden steps together
     dp_init: float = 4.0  # first load step (kPa)
     dp_min: float = 0.01  # smallest load step before the case fails
     dp_max: float = 16.0
     grow: float = 1.5  # step growth after an easy step
     easy_iterations: int = 4  # a step converged in this many iterations or fewer is easy
+    easy_tangents: int = 2  # with Broyden: a step converged on this many tangents or fewer is easy
     step_budget: int = 60  # load steps (converged or not) per run
     div_factor: float = 1e4  # residual above this times the first one: diverged
     slow_ratio: float = 0.8  # three late iterations with r_k > slow_ratio * r_(k-1): diverged
@@ -111,6 +114,14 @@ class NewtonOptions:
     p_floor: float = 1e-3  # kPa, floor of the residual's load scale
     tgv: float = 1e30
     reuse_ratio: float = 0.0  # > 0: keep the factorisation while each iteration cuts the residual below this ratio
+    # Broyden steps on one factorisation (Kelley's inverse update, H0 = the last tangent's
+    # factorisation): at most this many before a new tangent, 0 = full Newton.  A step whose
+    # residual is not below broyden_contract times the previous one gets a new tangent.
+    broyden: int = 8
+    broyden_contract: float = 0.5
+    # with broyden > 0: a load step starts on the previous step's factorisation (no gain measured
+    # on design1: 5 tangents either way, 17 Broyden steps instead of 13)
+    broyden_across_loads: bool = False
     # symmetric storage and factorisation: exact when every loaded surface is closed (or closed by
     # fixed walls and symmetry planes), as in the cup and the sphere; None: yes unless gas == "none"
     symmetric: bool | None = None
@@ -132,7 +143,13 @@ class NewtonOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise RenderError(f"Newton option {name} = {v!r} must be a positive number.")
-        for name in ("max_iterations", "easy_iterations", "step_budget"):
+        b = self.broyden
+        if isinstance(b, bool) or not isinstance(b, int) or not 0 <= b <= 100:
+            raise RenderError(f"Newton option broyden = {b!r} must be an integer from 0 to 100.")
+        c = self.broyden_contract
+        if isinstance(c, bool) or not isinstance(c, (int, float)) or not (0.0 < c < 1.0):
+            raise RenderError(f"Newton option broyden_contract = {c!r} must lie in (0, 1).")
+        for name in ("max_iterations", "easy_iterations", "easy_tangents", "step_budget"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1 or v > 10000:
                 raise RenderError(f"Newton option {name} = {v!r} must be an integer from 1 to 10000.")
@@ -144,8 +161,12 @@ class NewtonOptions:
             or not (0.0 <= self.reuse_ratio < 1.0)
         ):
             raise RenderError(f"Newton option reuse_ratio = {self.reuse_ratio!r} must lie in [0, 1).")
-        if not isinstance(self.symmetric, (bool, type(None))) or not isinstance(self.predictor, bool):
-            raise RenderError("Newton options symmetric and predictor must be True or False.")
+        if (
+            not isinstance(self.symmetric, (bool, type(None)))
+            or not isinstance(self.predictor, bool)
+            or not isinstance(self.broyden_across_loads, bool)
+        ):
+            raise RenderError("Newton options symmetric, predictor and broyden_across_loads must be True or False.")
         if self.grow < 1.0:
             raise RenderError("Newton option grow must be >= 1.")
 
@@ -585,6 +606,7 @@ def solve_hyperelastic_mesh(
             "factor_s": rec.timing.get("factor_solve_s", math.nan),
             "qfields_s": rec.timing.get("qfields_s", math.nan),
             "tangents": rec.timing.get("tangents", math.nan),
+            "broyden_steps": rec.timing.get("broyden_steps", 0.0),
             "freefem_s": run.seconds,
             "total_s": time.perf_counter() - t0,
         }

@@ -172,6 +172,10 @@ def block(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return block_mesh(tmp_path_factory.mktemp("block") / "block.msh")
 
 
+#: full Newton with a tight tolerance: the reference the quadratic-convergence tests need
+NEWTON = NewtonOptions(symmetric=True, broyden=0, rtol=1e-9, vtol=1e-11)
+
+
 def _ratios(seq: list[float], floor: float = 1e-12) -> list[float]:
     """log r_(k+1) / log r_k over the iterations above the rounding floor (2 for quadratic)."""
     out = []
@@ -238,7 +242,15 @@ def test_tangent_matches_finite_differences_block(block: Path, tmp_path: Path, e
 
 @needs_freefem
 def test_newton_converges_quadratically_block(block: Path, tmp_path: Path) -> None:
-    rep = solve_hyperelastic_mesh(block, [-10.0], V0=1.0, area=1.0, workdir=tmp_path, gas="none")
+    rep = solve_hyperelastic_mesh(
+        block,
+        [-10.0],
+        V0=1.0,
+        area=1.0,
+        workdir=tmp_path,
+        gas="none",
+        options=NewtonOptions(broyden=0, rtol=1e-9, vtol=1e-11),
+    )
     hist = rep.record.residual_history()  # type: ignore[attr-defined]
     assert hist and all(seq[-1] <= 1e-9 for seq in hist)
     ratios = [r for seq in hist for r in _ratios(seq)]
@@ -348,9 +360,35 @@ def cup_run(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untype
         fidelity=Fidelity(name="hyperelastic", mesh_size=2.5),
         fd_check=True,
         linear_check=True,
-        options=NewtonOptions(symmetric=True),
+        options=NEWTON,
     )
     return d, rep
+
+
+@needs_freefem
+def test_cup_broyden_matches_newton(cup_run, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """The default (Broyden steps on few factorisations) reaches Newton's solution with fewer tangents."""
+    d, newton = cup_run
+    mesh = tmp_path / "cup.msh"
+    from cupflow.mesh import build_cup_mesh
+
+    build_cup_mesh(d, mesh, h=2.5, h_channel=2.5)
+    rep = solve_hyperelastic_mesh(
+        mesh,
+        [2.0, 9.0, 16.0],
+        V0=d.V0,
+        area=d.A,
+        workdir=tmp_path / "run",
+        fidelity=Fidelity(name="hyperelastic", mesh_size=2.5),
+    )
+    assert NewtonOptions().broyden > 0
+    for a, b in zip(rep.results, newton.results, strict=True):
+        assert a.ok and b.ok
+        assert a.F_N == pytest.approx(b.F_N, rel=1e-6)
+        assert a.dV_mm3 == pytest.approx(b.dV_mm3, rel=1e-6)
+    assert rep.timings["broyden_steps"] > 0
+    # Newton's run also factorised once for the linear check and once for the FD check
+    assert rep.timings["tangents"] < newton.timings["tangents"] - 2
 
 
 @needs_freefem
