@@ -876,9 +876,20 @@ def screening_fidelity(fidelity: str | Fidelity | None = None, mesh_size: float 
     return fid
 
 
-def refinement_fidelity() -> Fidelity:
-    """Stage 2's fidelity: the hyperelastic one at its production defaults."""
-    return Fidelity(name="hyperelastic")
+def refinement_fidelity(sizes: Sequence[float] | None = None) -> Fidelity:
+    """Stage 2's fidelity: the hyperelastic one at its production defaults, or on the mesh
+    ``sizes`` = (mesh_size[, channel_size[, edge_size]]) in mm."""
+    if not sizes:
+        return Fidelity(name="hyperelastic")
+    if len(sizes) > 3:
+        raise SpecError(f"--refine-sizes {sizes}: give mesh[:channel[:edge]] sizes in mm, at most three.")
+    v = [float(x) for x in sizes]
+    return Fidelity(
+        name="hyperelastic",
+        mesh_size=v[0],
+        channel_size=v[1] if len(v) > 1 else None,
+        edge_size=v[2] if len(v) > 2 else None,
+    )
 
 
 def _check_counts(refine_top: int, agreement_sample: int) -> None:
@@ -974,18 +985,20 @@ def refine_plan(
     seed: int = 0,
     retry_failed: bool = False,
     timeout: float | None = None,
+    refine_sizes: Sequence[float] | None = None,
 ) -> tuple[Plan, Refinement]:
     """Stage 2 of a two-stage study, chosen from the stage-1 results stored in ``path``.
 
     The top ``refine_top`` designs by stage 1's F at the study's largest load,
     plus ``agreement_sample`` more drawn across the rest of the ranking (see
     :class:`Refinement`), at :func:`refinement_fidelity`.  Both counts are
-    clamped to the designs there are, with a note.  While stage 1 is not
+    clamped to the designs there are, with a note.  ``refine_sizes`` sets stage 2's
+    mesh (:func:`refinement_fidelity`).  While stage 1 is not
     stored at that load the choice cannot be made: the plan is then
     provisional (its designs stand in for counting and estimates only).
     """
     _check_counts(refine_top, agreement_sample)
-    study, fid = screening.study, refinement_fidelity()
+    study, fid = screening.study, refinement_fidelity(refine_sizes)
     load = float(max(study.loads))
     stored = _stored_status(path)
     at_load = {case_id(d, study.substrate, load, screening.fidelity): d for d in screening.designs}
@@ -1063,6 +1076,7 @@ def run_two_stage(
     mesh_size: float | None = None,
     retry_failed: bool = False,
     timeout: float | None = None,
+    refine_sizes: Sequence[float] | None = None,
     workers: int | None = None,
     executor: str = "process",
     scheduler: str | None = None,
@@ -1100,7 +1114,14 @@ def run_two_stage(
     if on_stage is not None:
         on_stage("screening", first)
     refine, choice = refine_plan(
-        screening, path, refine_top, agreement_sample, seed=seed, retry_failed=retry_failed, timeout=timeout
+        screening,
+        path,
+        refine_top,
+        agreement_sample,
+        seed=seed,
+        retry_failed=retry_failed,
+        timeout=timeout,
+        refine_sizes=refine_sizes,
     )
     if on_stage is not None:
         on_stage("selection", choice)

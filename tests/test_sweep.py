@@ -700,3 +700,28 @@ height_sum = 7.0
     # the thin-roofed, tall-channel design1 pulls (F > 0) harder than design2
     f16 = df[df["p_in_kPa"] == 16.0].set_index("H1")["F_N"]
     assert f16[1.0] > 0 and f16[1.0] > f16[4.0]
+
+
+def test_refinement_fidelity_sizes() -> None:
+    from cupflow.sweep import refinement_fidelity
+
+    assert refinement_fidelity() == Fidelity(name="hyperelastic")
+    f = refinement_fidelity((2.0, 1.0, 0.5))
+    assert (f.name, f.mesh_size, f.channel_size, f.edge_size) == ("hyperelastic", 2.0, 1.0, 0.5)
+    assert refinement_fidelity((1.5,)).channel_size in (None, 1.5)
+    with pytest.raises(SpecError):
+        refinement_fidelity((2.0, 1.0, 0.5, 0.25))
+
+
+def test_cli_refine_sizes_refuses_bad_values(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from cupflow.cli import main
+
+    spec = ROOT / "workflows" / "paper.toml"
+    r = CliRunner().invoke(main, ["sweep", str(spec), "-o", str(tmp_path / "x.h5"), "--refine-sizes", "2:1"])
+    assert r.exit_code != 0 and "--refine-top" in r.output
+    r = CliRunner().invoke(
+        main, ["sweep", str(spec), "-o", str(tmp_path / "x.h5"), "--refine-top", "3", "--refine-sizes", "2:-1"]
+    )
+    assert r.exit_code != 0 and "2:-1" in r.output

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 import click
@@ -101,6 +102,12 @@ def _fid_text(f: Fidelity) -> str:
     help="With --refine-top: N more designs for stage 2, one from each of N equal-count strata of the "
     "screening ranking below the top K (drawn by --seed). Default 0.",
 )
+@click.option(
+    "--refine-sizes",
+    default=None,
+    metavar="MESH[:CHANNEL[:EDGE]]",
+    help="With --refine-top: stage 2's mesh sizes in mm (default: the hyperelastic production mesh).",
+)
 @click.option("--dry-run", is_flag=True, help="Print the plan and a time estimate; solve nothing.")
 @click.option(
     "--calibrate/--no-calibrate",
@@ -145,6 +152,7 @@ def sweep(  # type: ignore[no-untyped-def]
     best,
     refine_top,
     agreement_sample,
+    refine_sizes,
     dry_run,
     calibrate,
     timeout,
@@ -181,12 +189,15 @@ def sweep(  # type: ignore[no-untyped-def]
         raise click.UsageError("--limit and --sample exclude each other: give one of them.")
     if agreement_sample is not None and refine_top is None:
         raise click.UsageError("--agreement-sample needs --refine-top: it adds designs to the second stage.")
+    if refine_sizes is not None and refine_top is None:
+        raise click.UsageError("--refine-sizes needs --refine-top: it sets the second stage's mesh.")
+    sizes = _parse_sizes(refine_sizes)
     study = load_study(spec)
     if refine_top is not None:
         _two_stage(
             study,
             output,
-            counts={"refine_top": refine_top, "agreement_sample": agreement_sample or 0},
+            counts={"refine_top": refine_top, "agreement_sample": agreement_sample or 0, "refine_sizes": sizes},
             plan_options={
                 "fidelity": fidelity,
                 "mesh_size": mesh_size,
@@ -285,6 +296,22 @@ def _echo_summary(head: str, summary: SweepSummary, output: str, indent: str = "
         )
 
 
+def _parse_sizes(text: str | None) -> tuple[float, ...] | None:
+    """'2:1:0.5' -> (2.0, 1.0, 0.5): stage 2's mesh sizes in mm."""
+    if text is None:
+        return None
+    try:
+        sizes = tuple(float(v) for v in text.split(":"))
+        if not 1 <= len(sizes) <= 3 or not all(math.isfinite(v) and v > 0 for v in sizes):
+            raise ValueError
+    except ValueError:
+        raise click.BadParameter(
+            f"{text!r}: give stage 2's sizes in mm as mesh[:channel[:edge]], positive numbers (2:1:0.5).",
+            param_hint="--refine-sizes",
+        ) from None
+    return sizes
+
+
 def _stage_head(stage: int, fid: Fidelity) -> str:
     return f"stage {stage} ({'screening' if stage == 1 else 'refinement'}, {_fid_text(fid)}):"
 
@@ -332,7 +359,9 @@ def _two_stage(  # type: ignore[no-untyped-def]
     """``sweep --refine-top``: the dry run, or both stages with a summary after each."""
     workers = run["workers"]
     if dry_run:
-        first = make_screening_plan(study, output, **counts, **plan_options)
+        first = make_screening_plan(
+            study, output, refine_top=counts["refine_top"], agreement_sample=counts["agreement_sample"], **plan_options
+        )
         second, choice = refine_plan(
             first,
             output,
@@ -341,6 +370,7 @@ def _two_stage(  # type: ignore[no-untyped-def]
             seed=plan_options["seed"],
             retry_failed=plan_options["retry_failed"],
             timeout=plan_options["timeout"],
+            refine_sizes=counts["refine_sizes"],
         )
         est1 = estimate(first, output, workers, calibrate=calibrate, timeout=plan_options["timeout"])
         est2 = estimate(second, output, workers, calibrate=False)  # no hyperelastic solve just to estimate
@@ -382,7 +412,8 @@ def _two_stage(  # type: ignore[no-untyped-def]
         else:
             stage = 1 if step == "screening" else 2
             fid = screening_fidelity(plan_options["fidelity"], plan_options["mesh_size"])
-            _echo_summary(_stage_head(stage, fid if stage == 1 else refinement_fidelity()), value, output, "  ")
+            head = _stage_head(stage, fid if stage == 1 else refinement_fidelity(counts["refine_sizes"]))
+            _echo_summary(head, value, output, "  ")
 
     summary = run_two_stage(study, output, **counts, **plan_options, **run, progress=progress, on_stage=report)
     if as_json:
