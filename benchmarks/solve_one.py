@@ -1,8 +1,14 @@
 """Time one solve of each preset: mesh counts, time split and peak memory.
 
     python benchmarks/solve_one.py [--fidelity linear,hyperelastic] [--mesh-size 1.0] [--loads 2,9,16]
+    python benchmarks/solve_one.py --fidelity hyperelastic --limit-ratio
 
-Prints one row per preset and fidelity.  Figures go to docs/performance.md.
+Prints one row per preset and fidelity.  ``--limit-ratio`` also times, for each
+hyperelastic row, one linear solve on the same mesh sizes (the linear P2/P1
+system has the hyperelastic tangent's size and sparsity, so its factorisation
+is "one factorisation of the mesh") and prints the limit ratio: the full
+hyperelastic solve's wall time over (meshing + one factorisation).
+Figures go to docs/performance.md.
 """
 
 from __future__ import annotations
@@ -24,6 +30,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--loads", default="2,9,16")
     ap.add_argument("--presets", default=",".join(PRESETS))
     ap.add_argument("--json", action="store_true", help="print JSON rows instead of a table")
+    ap.add_argument(
+        "--limit-ratio",
+        action="store_true",
+        help="for hyperelastic rows: time one factorisation of the same mesh and print the limit ratio",
+    )
     args = ap.parse_args(argv)
     loads = [float(v) for v in args.loads.split(",")]
     rows = []
@@ -56,6 +67,20 @@ def main(argv: list[str] | None = None) -> int:
                     "status": [r.status for r in rep.results],
                 }
             )
+            if args.limit_ratio and fid_name == "hyperelastic":
+                lin = Fidelity(
+                    name="linear", mesh_size=fid.mesh_size, channel_size=fid.channel_size, edge_size=fid.edge_size
+                )
+                with tempfile.TemporaryDirectory() as tmp:
+                    lrep = solve(PRESETS[name], loads, fidelity=lin, workdir=tmp)
+                one = (t.get("mesh_s") or 0.0) + (lrep.timings.get("factor_s") or 0.0)
+                rows[-1].update(
+                    one_factor_s=lrep.timings.get("factor_s"),
+                    linear_unknowns=lrep.mesh.get("unknowns"),
+                    limit_ratio=wall / one if one > 0 else None,
+                    tangents=t.get("tangents"),
+                    broyden_steps=t.get("broyden_steps"),
+                )
             if not args.json:
                 r = rows[-1]
                 print(
@@ -65,6 +90,13 @@ def main(argv: list[str] | None = None) -> int:
                     f"peak={r['peak_MB'] or float('nan'):.0f} MB  F={', '.join(_f(v) for v in r['F_N'])} N",
                     flush=True,
                 )
+                if "limit_ratio" in r:
+                    print(
+                        f"{'':8s} limit ratio {r['limit_ratio']:.2f} = total / (mesh {_s(r['mesh_s'])} + one "
+                        f"factorisation {_s(r['one_factor_s'])}, linear on {r['linear_unknowns']} unknowns); "
+                        f"tangents {r['tangents']:g}, Broyden steps {r['broyden_steps']:g}",
+                        flush=True,
+                    )
     if args.json:
         json.dump(rows, sys.stdout, indent=2)
         print()

@@ -7,6 +7,14 @@ of all 1008 designs.
 
     python benchmarks/sweep_throughput.py                 # 4 designs, mesh size 1.0 mm
     python benchmarks/sweep_throughput.py --sample 6 --mesh-size 2.0 --workers 1,2,4
+
+Two-stage mode: the real ``cupflow sweep --refine-top K --agreement-sample N``
+study of the whole spec with one worker count, kept in --results, and the
+throughput of each stage (stage 1: the linear screening of every design, a
+measurement, not a projection; stage 2: the hyperelastic designs), then the
+screening agreement of the file (``cupflow results agreement``):
+
+    python benchmarks/sweep_throughput.py --two-stage 10,48 --refine-sizes 2:1:0.5 --workers 2 --results out/two.h5
 """
 
 from __future__ import annotations
@@ -17,8 +25,10 @@ import time
 from pathlib import Path
 
 from cupflow import load_study
+from cupflow.analysis import agreement
 from cupflow.result import FIDELITIES
-from cupflow.sweep import format_duration, make_plan, run_sweep
+from cupflow.store import read_results
+from cupflow.sweep import format_duration, make_plan, run_sweep, run_two_stage
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -58,7 +68,13 @@ def main() -> None:
     ap.add_argument("--fidelities", default=",".join(FIDELITIES))
     ap.add_argument("--mesh-size", type=float, default=None, help="mm (default: Fidelity's, 1.0)")
     ap.add_argument("--timeout", type=float, default=1800.0, help="seconds per design")
+    ap.add_argument("--two-stage", default=None, metavar="K,N", help="run the two-stage study: top K plus N sample")
+    ap.add_argument("--refine-sizes", default=None, metavar="MESH:CHANNEL:EDGE", help="two-stage: stage 2's mesh")
+    ap.add_argument("--results", type=Path, default=None, help="two-stage: the results file to keep (resumes)")
     args = ap.parse_args()
+    if args.two_stage:
+        two_stage(args)
+        return
     rows = []
     for fid in args.fidelities.split(","):
         for j in (int(w) for w in args.workers.split(",")):
@@ -73,6 +89,56 @@ def main() -> None:
                 f"all {r['full_designs']} designs: {format_duration(float(r['full_study_s']))}",
                 flush=True,
             )
+
+
+def two_stage(args: argparse.Namespace) -> None:
+    k, n = (int(v) for v in args.two_stage.split(","))
+    sizes = tuple(float(v) for v in args.refine_sizes.split(":")) if args.refine_sizes else None
+    workers = int(args.workers.split(",")[0])
+    study = load_study(args.spec)
+    out = args.results or Path(tempfile.mkdtemp()) / "two_stage.h5"
+    out.parent.mkdir(parents=True, exist_ok=True)
+
+    def report(step: str, value: object) -> None:
+        if step == "selection":
+            print(f"  stage 2 designs: {len(value.designs)} (top {len(value.top)} + sample {len(value.sample)})")  # type: ignore[attr-defined]
+            return
+        summ = value
+        solved = summ.done + summ.failed  # type: ignore[attr-defined]
+        designs = solved / max(len(study.loads), 1)
+        wall = summ.wall_s  # type: ignore[attr-defined]
+        rate = designs / wall * 3600.0 if wall > 0 and designs else float("nan")
+        full = len(study.designs) / rate * 3600.0 if rate == rate else float("nan")
+        print(
+            f"  {step}: {solved} cases ({designs:.0f} designs) in {format_duration(wall)} with -j {workers} = "
+            f"{rate:.0f} designs/h, {summ.failed} failed, {summ.skipped} already stored; "  # type: ignore[attr-defined]
+            f"all {len(study.designs)} designs at this fidelity: {format_duration(full)}",
+            flush=True,
+        )
+
+    print(f"two-stage study of {args.spec.name}: top {k} + sample {n}, stage 2 sizes {sizes or 'production'}")
+    run_two_stage(
+        study,
+        out,
+        refine_top=k,
+        agreement_sample=n,
+        seed=args.seed,
+        refine_sizes=sizes,
+        timeout=args.timeout,
+        workers=workers,
+        progress=False,
+        on_stage=report,
+    )
+    a = agreement(read_results(out))
+
+    def f3(v: float | None) -> str:
+        return "-" if v is None else f"{v:.3f}"
+
+    print(
+        f"  agreement at {a.load_kPa:g} kPa over {a.n_pairs} designs: Spearman rho {f3(a.spearman_rho)}, "
+        f"Kendall tau {f3(a.kendall_tau)}, top-{a.top} overlap {a.top_overlap}/{a.top}, "
+        f"K needed {a.k_needed} of {a.n_screened} screened  (results: {out})"
+    )
 
 
 if __name__ == "__main__":
