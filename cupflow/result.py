@@ -16,6 +16,11 @@ from cupflow.errors import DesignError
 FIDELITIES = ("linear", "hyperelastic")
 ELEMENTS = ("p2p1", "p2")  # Taylor-Hood mixed u-p (default), plain P2 displacement
 SOLVERS = ("mumps", "umfpack64")
+#: Volume quadrature of the linear stiffness: FreeFEM's default rule, or the
+#: 4-point rule exact for degree 2 ("exact": the P2/P1 and P2 stiffness with
+#: piecewise-constant moduli on straight tetrahedra is a degree-2 polynomial, so
+#: the matrix is the same to rounding, and its assembly about 35 % cheaper).
+QUADRATURES = ("default", "exact")
 
 #: Ambient pressure (kPa), MODEL.md section 1.
 P0_KPA = 101.325
@@ -45,6 +50,8 @@ class Fidelity:
     element: str = "p2p1"
     solver: str = "mumps"
     edge_size: float | None = None  # element size along the singular edges (None: no edge refinement)
+    netgen: bool = True  # optimise the tetrahedra with Netgen after gmsh's own pass (False: gmsh's only, faster)
+    quadrature: str = "default"  # linear stiffness: "default" (FreeFEM's rule) or "exact" (degree 2, cheaper)
 
     def __post_init__(self) -> None:
         if self.name not in FIDELITIES:
@@ -60,6 +67,12 @@ class Fidelity:
             raise DesignError(f"element {self.element!r} is unknown; pick one of {', '.join(ELEMENTS)}.")
         if self.solver not in SOLVERS:
             raise DesignError(f"solver {self.solver!r} is unknown; pick one of {', '.join(SOLVERS)}.")
+        if not isinstance(self.netgen, bool):
+            raise DesignError(f"netgen = {self.netgen!r} must be True or False.")
+        if self.quadrature not in QUADRATURES:
+            raise DesignError(f"quadrature {self.quadrature!r} is unknown; pick one of {', '.join(QUADRATURES)}.")
+        if self.quadrature != "default" and self.name != "linear":
+            raise DesignError(f"quadrature {self.quadrature!r} applies to the linear fidelity only, not {self.name!r}.")
         for name in ("mesh_size", "channel_size", "edge_size"):
             v = getattr(self, name)
             if v is None:
@@ -80,11 +93,33 @@ class Fidelity:
         return self.edge_size
 
     def params(self) -> dict[str, Any]:
-        """What decides the numbers; ``edge_size`` only when set (ids of unrefined meshes stay as they were)."""
+        """What decides the numbers; ``edge_size`` only when set, ``netgen`` only when off and
+        ``quadrature`` only when not the default (the ids of cases made before those options
+        existed stay as they were)."""
         d = asdict(self)
         if d["edge_size"] is None:
             del d["edge_size"]
+        if d["netgen"]:
+            del d["netgen"]
+        if d["quadrature"] == "default":
+            del d["quadrature"]
         return d
+
+
+#: The linear screening fidelity (issue 5): ranks the 1008 designs of
+#: workflows/paper.toml cheaply.  A 4 mm mesh in the bulk and 1.5 mm on the
+#: channel walls (no edge refinement), gmsh's optimiser only (no Netgen pass:
+#: about 0.3 s less meshing) and the exact degree-2 quadrature (the same matrix,
+#: about 35 % cheaper assembly); P2/P1 elements, MUMPS, the same BCs and gas
+#: coupling as production.  Chosen with
+#:     python benchmarks/screening.py --seed 0    (and --seed 1)
+#: as the best-ranking candidate within about 1.7 s per design: over the two
+#: stratified samples of 16 designs (32), against the graded mesh 2 / 1 / 0.5 mm,
+#: Spearman's rho of F(16 kPa) 0.997 and 0.974 (0.992 pooled; the uniform 2 mm
+#: mesh: 0.985 pooled at about 1.5x the cost), median |F error| 6.5 % and 8.3 %,
+#: about 18 k unknowns and 1.5-1.7 s CPU per design (gmsh + FreeFEM) with the
+#: machine loaded.  Its F is a ranking estimate, not a value to quote.
+SCREENING = Fidelity(name="linear", mesh_size=4.0, channel_size=1.5, netgen=False, quadrature="exact")
 
 
 @dataclass

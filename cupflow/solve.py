@@ -351,9 +351,11 @@ def linear_script(
     """The script a linear solve runs (the same for every mesh: it names ``mesh.msh``).
 
     ``slab_factor`` scales the moduli of the mesh's slab region, if it has one.
+    ``fidelity.quadrature == "exact"`` integrates the stiffness with the 4-point
+    rule exact for its degree-2 integrand (``exact_quadrature`` in the template's
+    context; the default script is rendered exactly as before).
     """
-    return render.render_linear(
-        templates=templates,
+    context = render.linear_context(
         mu=mu,
         nu=nu,
         slab_factor=slab_factor,
@@ -361,6 +363,9 @@ def linear_script(
         solver=fidelity.solver,
         write_vtu=write_vtu,
     )
+    if fidelity.quadrature == "exact":
+        context["exact_quadrature"] = True
+    return render.render("linear.edp", context, templates=templates)
 
 
 def _run_linear(
@@ -537,7 +542,8 @@ def solve(
     """Solve one design at each load (kPa).  A FreeFEM failure raises SolveError.
 
     Meshes with :func:`cupflow.mesh.build_cup_mesh` at ``fidelity.mesh_size`` /
-    ``fidelity.h_channel`` / ``fidelity.h_edge``, runs ``templates/linear.edp`` once and couples each
+    ``fidelity.h_channel`` / ``fidelity.h_edge`` (with Netgen's optimiser when
+    ``fidelity.netgen``), runs ``templates/linear.edp`` once and couples each
     load with the gas exactly.  ``substrate.kind == "soft"`` meshes the cup on
     its slab with :func:`cupflow.mesh.build_soft_mesh` instead (the slab's
     moduli scaled by ``substrate.stiffness_factor``; each result's extras
@@ -557,10 +563,11 @@ def solve(
         report.workdir = str(wd) if workdir is not None else ""
         path = wd / render.MESH_FILE
         h, hc, he = fidelity.mesh_size, fidelity.h_channel, fidelity.h_edge
+        ng = fidelity.netgen
         if soft:
-            info = build_soft_mesh(design, substrate, path, h=h, h_channel=hc, h_edge=he)
+            info = build_soft_mesh(design, substrate, path, h=h, h_channel=hc, h_edge=he, netgen=ng)
         else:
-            info = build_cup_mesh(design, path, h=h, h_channel=hc, h_edge=he)
+            info = build_cup_mesh(design, path, h=h, h_channel=hc, h_edge=he, netgen=ng)
         if fidelity.name == "hyperelastic":
             return _hyperelastic(design, loads_l, fidelity, wd, keep, templates, timeout, info, t0, slab_factor)
         report.mesh.update(info.to_dict())

@@ -47,7 +47,7 @@ from typing import Any
 from cupflow.design import Design, Study, Substrate
 from cupflow.errors import CupflowError, SpecError
 from cupflow.ids import case_id
-from cupflow.result import Fidelity, LoadResult, SolveReport
+from cupflow.result import SCREENING, Fidelity, LoadResult, SolveReport
 from cupflow.store import ResultsStore, case_record, read_results
 
 #: Testing hook: ``module:function`` replacing :func:`cupflow.solve.solve` in workers.
@@ -68,8 +68,16 @@ GUARD_GRACE_S = 30.0
 EXECUTORS = ("process", "dask")
 
 #: Stage 1 of a two-stage study (:func:`run_two_stage`, ``cupflow sweep --refine-top``):
-#: the screening fidelity, as keyword arguments of :class:`~cupflow.result.Fidelity`.
-SCREENING_FIDELITY_KW: dict[str, Any] = {"name": "linear", "mesh_size": 2.0}
+#: the screening fidelity (:data:`cupflow.result.SCREENING`, chosen by
+#: ``benchmarks/screening.py``), as keyword arguments of :class:`~cupflow.result.Fidelity`.
+SCREENING_FIDELITY_KW: dict[str, Any] = {
+    "name": SCREENING.name,
+    "mesh_size": SCREENING.mesh_size,
+    "channel_size": SCREENING.channel_size,
+    "edge_size": SCREENING.edge_size,
+    "netgen": SCREENING.netgen,
+    "quadrature": SCREENING.quadrature,
+}
 
 
 # Plans --------------------------------------------------------------------------------
@@ -871,8 +879,8 @@ def screening_fidelity(fidelity: str | Fidelity | None = None, mesh_size: float 
     fid = Fidelity(**SCREENING_FIDELITY_KW) if fidelity is None else fidelity
     if not isinstance(fid, Fidelity):
         fid = Fidelity(name=fid)
-    if mesh_size is not None:
-        fid = replace(fid, mesh_size=mesh_size, channel_size=None, edge_size=None)
+    if mesh_size is not None:  # a uniform mesh with the fidelity's other defaults, as in a plain sweep
+        fid = Fidelity(name=fid.name, element=fid.element, solver=fid.solver, mesh_size=mesh_size)
     return fid
 
 

@@ -190,3 +190,63 @@ def test_fidelity_edge_size_is_checked_and_kept_out_of_old_ids():
     for bad in (0.0, -1.0, float("nan"), 0.01, True):
         with pytest.raises(DesignError, match="edge_size"):
             Fidelity(edge_size=bad)
+
+
+def test_fidelity_netgen_and_quadrature_are_checked_and_kept_out_of_old_ids():
+    from dataclasses import replace
+
+    from cupflow.design import Substrate
+    from cupflow.errors import DesignError
+    from cupflow.ids import case_id
+
+    base = Fidelity(mesh_size=2.0)
+    assert base.netgen is True and base.quadrature == "default"
+    assert "netgen" not in base.params() and "quadrature" not in base.params()  # old ids unchanged
+    variants = [base, replace(base, netgen=False), replace(base, quadrature="exact")]
+    assert variants[1].params()["netgen"] is False and variants[2].params()["quadrature"] == "exact"
+    d = preset("design1")
+    assert len({case_id(d, Substrate(), 16.0, f) for f in variants}) == 3
+    for bad in (0, 1, "no", None):
+        with pytest.raises(DesignError, match="netgen"):
+            Fidelity(netgen=bad)
+    for bad in ("gauss", "", None):
+        with pytest.raises(DesignError, match="quadrature"):
+            Fidelity(quadrature=bad)
+    with pytest.raises(DesignError, match="quadrature"):
+        Fidelity(name="hyperelastic", quadrature="exact")
+
+
+def test_exact_quadrature_changes_only_the_stiffness_rule():
+    from cupflow.solve import linear_script
+
+    default = linear_script(Fidelity()).splitlines()
+    exact = linear_script(Fidelity(quadrature="exact")).splitlines()
+    assert not any("qforder" in line for line in default)
+    assert [line for line in default if line not in exact] == ["varf vA(U, V) = int3d(Th)(stiffness) + supports;"]
+    assert "varf vA(U, V) = int3d(Th, qforder=3)(stiffness) + supports;" in exact
+
+
+def test_sphere_exact_quadrature_gives_the_default_answer(sphere_mesh):
+    # the P2/P1 stiffness is a degree-2 polynomial per tetrahedron: both rules integrate it exactly
+    a = _sphere_b(solve_mesh(sphere_mesh[1.0], [1.0], V0=1e6, area=1.0, fidelity=Fidelity()))
+    b = _sphere_b(solve_mesh(sphere_mesh[1.0], [1.0], V0=1e6, area=1.0, fidelity=Fidelity(quadrature="exact")))
+    assert b == pytest.approx(a, rel=1e-9)
+
+
+def test_screening_fidelity_is_physical_on_design1(tmp_path):
+    from cupflow.result import SCREENING
+
+    d = preset("design1")
+    report = solve(d, [2.0, 16.0], fidelity=SCREENING, workdir=tmp_path)
+    assert report.mesh["h"] == SCREENING.mesh_size and report.mesh["h_channel"] == SCREENING.channel_size
+    for r in report.results:
+        assert r.ok, r.reason
+        assert r.residual < 1e-8
+        # Boyle's law with the structure's dV: a chamber that grows loses pressure, and the reverse
+        assert r.dP_kPa == pytest.approx(boyle_dP(r.dV_mm3, d.V0), rel=1e-9, abs=1e-15)
+        assert r.dV_mm3 != 0 and math.copysign(1, r.dP_kPa) == -math.copysign(1, r.dV_mm3)
+        assert r.F_N == pytest.approx(attachment_force(r.dP_kPa, d.A), rel=1e-12)
+        # pressure inside the chamber pushes its walls out: positive compliance
+        assert r.extras["b_mm3_per_kPa"] > 0
+    low, high = report.results
+    assert low.F_N * high.F_N > 0 and abs(high.F_N) > abs(low.F_N)  # more input pressure, more force

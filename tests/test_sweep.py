@@ -504,13 +504,18 @@ def test_cli_two_stage_sweep_dry_run_run_and_resume(tmp_path, ranked_spec, fake)
     r = runner.invoke(main, [*base, "--agreement-sample", "3", "--dry-run", "--no-calibrate"])
     assert r.exit_code == 0, r.output
     lines = r.output.splitlines()
-    assert lines[1].startswith("stage 1 (screening, linear, mesh size 2 mm): 12 designs = 24 cases")
+    from cupflow.cli.sweep import _fid_text
+
+    head = f"stage 1 (screening, {_fid_text(Fidelity(**SCREENING_FIDELITY_KW))}): 12 designs = 24 cases"
+    assert lines[1].startswith(head), lines[1]
     assert "chosen once stage 1 is stored" in r.output and "stage 2 (refinement, hyperelastic" in r.output
     assert not out.exists()
     r = runner.invoke(main, [*base, "--agreement-sample", "3"])
     assert r.exit_code == 0, r.output
     lines = r.stdout.splitlines()
-    assert lines[0].startswith("stage 1 (screening, linear, mesh size 2 mm): 24 done, 0 failed, 0 skipped")
+    assert lines[0].startswith(
+        f"stage 1 (screening, {_fid_text(Fidelity(**SCREENING_FIDELITY_KW))}): 24 done, 0 failed"
+    )
     assert lines[1].startswith("  best at 16 kPa: R1.25_W1_H1-2-1-1")
     assert lines[2].startswith("stage 2 choice: the top 3 of 12 ranked by F at 16 kPa + 3 rank-stratified")
     assert lines[3].startswith("stage 2 (refinement, hyperelastic, mesh size 1 mm): 12 done, 0 failed, 0 skipped")
@@ -652,7 +657,10 @@ def test_kill_dash_9_in_stage_2_keeps_stage_1_and_a_rerun_completes(tmp_path, ra
     assert 2 <= k < 16
     rerun = subprocess.run(cmd, env=env, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert rerun.returncode == 0, rerun.stderr
-    assert "stage 1 (screening, linear, mesh size 2 mm): 0 done, 0 failed, 24 skipped" in rerun.stdout, rerun.stdout
+    from cupflow.cli.sweep import _fid_text
+
+    head = f"stage 1 (screening, {_fid_text(Fidelity(**SCREENING_FIDELITY_KW))}): 0 done, 0 failed, 24 skipped"
+    assert head in rerun.stdout, rerun.stdout
     assert f"): {16 - k} done, 0 failed, {k} skipped" in rerun.stdout, rerun.stdout
     df = read_results(out, superseded=True)
     assert len(df) == 40 and df["case_id"].is_unique and (df["status"] == "ok").all()

@@ -38,6 +38,10 @@ def _fid_text(f: Fidelity) -> str:
         sizes.append(f"{f.channel_size:g} on the channel")
     if f.edge_size is not None:
         sizes.append(f"{f.edge_size:g} on the edges")
+    if not f.netgen:
+        sizes.append("no Netgen pass")
+    if f.quadrature != "default":
+        sizes.append(f"{f.quadrature} quadrature")
     return f"{f.name}, {', '.join(sizes)}"
 
 
