@@ -2,9 +2,11 @@
 
     python benchmarks/convergence.py [--presets design1,design2,design3] [--levels 4 | --ladder SIZES]
         [--extra 1:1,2:0.5:0.5] [--elements p2p1] [--loads 2,9,16] [--out convergence-runs]
+        [--fidelity linear|hyperelastic] [--measure unknowns|h]
+    python benchmarks/convergence.py --fidelity hyperelastic --measure h --extra "" --out out/conv-hyper
 
-Runs :func:`cupflow.convergence.convergence_study` for each preset (linear
-fidelity), prints its Markdown table, writes the CSV, tables and error-time
+Runs :func:`cupflow.convergence.convergence_study` for each preset (at
+``--fidelity``, linear by default), prints its Markdown table, writes the CSV, tables and error-time
 plot under ``--out`` (runs are resumed from there), and ends with the
 cheapest level whose F error is within ``--tolerance`` on every preset and
 load.  Figures go to docs/performance.md.
@@ -50,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--loads", default="2,9,16")
     ap.add_argument("--tolerance", type=float, default=0.02, help="relative F error allowed (0.02 = 2 %%)")
     ap.add_argument("--out", default="convergence-runs")
+    ap.add_argument("--fidelity", default="linear", choices=["linear", "hyperelastic"])
+    ap.add_argument("--measure", default="unknowns", choices=["unknowns", "h"], help="size the order is in")
     args = ap.parse_args(argv)
     loads = [float(v) for v in args.loads.split(",")]
     frames = []
@@ -57,12 +61,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"# {name} (load average {os.getloadavg()[0]:.1f})", flush=True)
         df = convergence_study(
             PRESETS[name],
-            Fidelity(name="linear"),
+            Fidelity(name=args.fidelity),
             levels=_sizes(args.ladder) if args.ladder else args.levels,
             loads=loads,
             elements=args.elements.split(","),
             workdir=Path(args.out) / name / "runs",
             extra_levels=_sizes(args.extra) if args.extra else (),
+            measure=args.measure,
         )
         write_outputs(df, Path(args.out) / name)
         print(markdown_table(df), flush=True)

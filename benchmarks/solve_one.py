@@ -1,7 +1,7 @@
 """Time one solve of each preset: mesh counts, time split and peak memory.
 
     python benchmarks/solve_one.py [--fidelity linear,hyperelastic] [--mesh-size 1.0] [--loads 2,9,16]
-    python benchmarks/solve_one.py --fidelity hyperelastic --limit-ratio
+    python benchmarks/solve_one.py --fidelity hyperelastic --limit-ratio --mesh-size 2 --channel-size 1 --edge-size 0.5
 
 Prints one row per preset and fidelity.  ``--limit-ratio`` also times, for each
 hyperelastic row, one linear solve on the same mesh sizes (the linear P2/P1
@@ -27,6 +27,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fidelity", default="linear", help="comma separated: linear,hyperelastic")
     ap.add_argument("--mesh-size", type=float, default=None, help="mm (default: each fidelity's production size)")
+    ap.add_argument("--channel-size", type=float, default=None, help="mm, with --mesh-size")
+    ap.add_argument("--edge-size", type=float, default=None, help="mm, with --mesh-size")
     ap.add_argument("--loads", default="2,9,16")
     ap.add_argument("--presets", default=",".join(PRESETS))
     ap.add_argument("--json", action="store_true", help="print JSON rows instead of a table")
@@ -43,6 +45,8 @@ def main(argv: list[str] | None = None) -> int:
             kw = {"name": fid_name}
             if args.mesh_size is not None:
                 kw["mesh_size"] = args.mesh_size
+                kw["channel_size"] = args.channel_size
+                kw["edge_size"] = args.edge_size
             fid = Fidelity(**kw)
             with tempfile.TemporaryDirectory() as tmp:
                 t0 = time.perf_counter()

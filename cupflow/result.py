@@ -29,12 +29,13 @@ P0_KPA = 101.325
 #: Production mesh sizes per fidelity (mm), the defaults of :class:`Fidelity`.
 #: linear: the cheapest level of the edge-graded convergence study whose F is
 #: within 2 % on the three presets at every load (docs/performance.md).
-#: hyperelastic: a uniform 1.0 mm mesh; the linear production mesh (0.5 M
-#: unknowns) is beyond one Newton solve's time and memory budget here, and the
-#: hyperelastic convergence study is still to be done (docs/performance.md).
+#: hyperelastic: the same ladder's finest level.  No level of the hyperelastic
+#: study is within 2 % everywhere (design3 at 9 and 16 kPa converges slowly,
+#: driven by the edge size), so the default is the level with the smallest
+#: worst error, measured as it stands (docs/performance.md).
 PRODUCTION: dict[str, dict[str, float | None]] = {
     "linear": {"mesh_size": 1.19, "channel_size": 0.595, "edge_size": 0.297},
-    "hyperelastic": {"mesh_size": 1.0, "channel_size": None, "edge_size": None},
+    "hyperelastic": {"mesh_size": 1.19, "channel_size": 0.595, "edge_size": 0.297},
 }
 
 

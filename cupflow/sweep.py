@@ -58,8 +58,8 @@ THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THRE
 
 #: Fallback estimate (s per case) when neither earlier results nor a calibration
 #: solve are available: benchmarks/solve_one.py at the production meshes
-#: (linear: about 105 s a design; hyperelastic at 1.0 mm: about 150 s a design).
-DEFAULT_CASE_SECONDS = {"linear": 35.0, "hyperelastic": 50.0}
+#: (linear: about 105 s a design; hyperelastic: 520-830 s a design, docs/performance.md).
+DEFAULT_CASE_SECONDS = {"linear": 35.0, "hyperelastic": 210.0}
 
 #: The parent kills a job that has not answered after ``timeout * GUARD_FACTOR + GUARD_GRACE_S``.
 GUARD_FACTOR = 1.2
