@@ -112,7 +112,8 @@ def two_stage(args: argparse.Namespace) -> None:
         print(
             f"  {step}: {solved} cases ({designs:.0f} designs) in {format_duration(wall)} with -j {workers} = "
             f"{rate:.0f} designs/h, {summ.failed} failed, {summ.skipped} already stored; "  # type: ignore[attr-defined]
-            f"all {len(study.designs)} designs at this fidelity: {format_duration(full)}",
+            f"all {len(study.designs)} designs at this fidelity: "
+            + (format_duration(full) if full == full else "- (nothing solved in this run)"),
             flush=True,
         )
 

@@ -518,7 +518,8 @@ def test_cli_two_stage_sweep_dry_run_run_and_resume(tmp_path, ranked_spec, fake)
     )
     assert lines[1].startswith("  best at 16 kPa: R1.25_W1_H1-2-1-1")
     assert lines[2].startswith("stage 2 choice: the top 3 of 12 ranked by F at 16 kPa + 3 rank-stratified")
-    assert lines[3].startswith("stage 2 (refinement, hyperelastic, mesh size 1 mm): 12 done, 0 failed, 0 skipped")
+    stage2 = f"stage 2 (refinement, {_fid_text(Fidelity(name='hyperelastic'))})"
+    assert lines[3].startswith(f"{stage2}: 12 done, 0 failed, 0 skipped"), lines[3]
     r = runner.invoke(main, [*base, "--agreement-sample", "3", "--json"])
     doc = json.loads(r.stdout)
     assert (doc["screening"]["skipped"], doc["refinement"]["skipped"], doc["refinement"]["done"]) == (24, 12, 0)
@@ -528,7 +529,7 @@ def test_cli_two_stage_sweep_dry_run_run_and_resume(tmp_path, ranked_spec, fake)
     r = runner.invoke(main, [*base[:-1], "20"])
     assert r.exit_code == 0, r.output
     assert "note: --refine-top 20 is more than the 12 ranked design(s): refining all 12" in r.stdout
-    assert "stage 2 (refinement, hyperelastic, mesh size 1 mm): 12 done, 0 failed, 12 skipped" in r.stdout
+    assert f"{stage2}: 12 done, 0 failed, 12 skipped" in r.stdout
     df = read_results(out)
     assert (df["fidelity"].value_counts() == 24).all()
 
