@@ -12,7 +12,7 @@ APT_PACKAGES := freefem++ libfreefem++ libfreefem++-dev libopenblas0-pthread \
 JOBS ?= $(shell nproc)
 OUT ?= results
 
-.PHONY: help install system-deps venv test test-all lint demo paper-sample paper-rigid paper-soft figures benchmarks clean
+.PHONY: help install system-deps venv test test-all lint demo paper-sample paper-two-stage paper-rigid paper-soft figures benchmarks clean
 
 help:  ## show this help
 	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 16
@@ -56,6 +56,13 @@ paper-sample:  ## 24-design stratified sample, linear on a uniform 1 mm screenin
 	$(CUPFLOW) plot parallel $(OUT)/paper-sample.h5 -o $(OUT)/paper-sample-parallel.png
 	$(CUPFLOW) plot loads $(OUT)/paper-sample.h5 --top 3 -o $(OUT)/paper-sample-loads.png
 	$(CUPFLOW) plot substrates $(OUT)/paper-sample.h5 $(OUT)/paper-sample-soft.h5 -o $(OUT)/paper-sample-substrates.png
+
+paper-two-stage:  ## all 1008 designs screened (about 20 min), then the top 10 + 48 stratified at the hyperelastic fidelity on 2/1/0.5 mm (about 45 min); agreement
+	mkdir -p $(OUT)
+	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-two-stage.h5 --refine-top 10 --agreement-sample 48 \
+	  --refine-sizes 2:1:0.5 -j $(JOBS) --timeout 1800
+	$(CUPFLOW) results agreement $(OUT)/paper-two-stage.h5
+	$(CUPFLOW) rank $(OUT)/paper-two-stage.h5 --load 16 --top 10 --fidelity hyperelastic
 
 paper-rigid:  ## all 1008 designs x 2, 9, 16 kPa, rigid, linear at the production mesh (about 15 h, 7 GB a worker)
 	mkdir -p $(OUT)

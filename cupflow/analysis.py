@@ -43,7 +43,8 @@ def _one_of(df: pd.DataFrame, column: str, value: str | None, option: str) -> pd
             raise SpecError(f"no ok results with {column} {value!r}; the file holds {', '.join(present) or 'none'}.")
         return out
     if len(present) > 1:
-        raise SpecError(f"the results mix {column}s {', '.join(present)}; pick one with {option}.")
+        plural = {"fidelity": "fidelities", "substrate": "substrates"}.get(column, f"{column} values")
+        raise SpecError(f"the results mix {plural} {', '.join(present)}; pick one with {option}.")
     return df
 
 

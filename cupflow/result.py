@@ -110,16 +110,18 @@ class Fidelity:
 #: The linear screening fidelity (issue 5): ranks the 1008 designs of
 #: workflows/paper.toml cheaply.  A 4 mm mesh in the bulk and 1.5 mm on the
 #: channel walls (no edge refinement), gmsh's optimiser only (no Netgen pass:
-#: about 0.3 s less meshing) and the exact degree-2 quadrature (the same matrix,
-#: about 35 % cheaper assembly); P2/P1 elements, MUMPS, the same BCs and gas
-#: coupling as production.  Chosen with
-#:     python benchmarks/screening.py --seed 0    (and --seed 1)
-#: as the best-ranking candidate within about 1.7 s per design: over the two
-#: stratified samples of 16 designs (32), against the graded mesh 2 / 1 / 0.5 mm,
-#: Spearman's rho of F(16 kPa) 0.997 and 0.974 (0.992 pooled; the uniform 2 mm
-#: mesh: 0.985 pooled at about 1.5x the cost), median |F error| 6.5 % and 8.3 %,
-#: about 18 k unknowns and 1.5-1.7 s CPU per design (gmsh + FreeFEM) with the
-#: machine loaded.  Its F is a ranking estimate, not a value to quote.
+#: about 0.3 s less meshing) and the exact degree-2 quadrature (the same
+#: matrix, about a third less assembly); P2/P1 elements, MUMPS (UMFPACK64 is
+#: about 2x slower at this size), the same BCs and gas coupling as production.
+#: Chosen with
+#:     python benchmarks/screening.py --seed 0 --per-design    (and --seed 1)
+#: as the best-ranking candidate at about 1.6 s per design or less: against the
+#: graded mesh 2 / 1 / 0.5 mm on two stratified samples of 16 designs, Spearman's
+#: rho of F(16 kPa) 0.997 and 0.974 (0.992 over the 32; the uniform 2 mm mesh
+#: with Netgen: 0.986 at 1.6x the cost), median |F error| 6.5 % and 8.3 %; about
+#: 18 k unknowns, 1.5-1.6 s CPU per design (gmsh + FreeFEM + parsing; 2.3-2.4 s
+#: wall with other jobs holding the machine at load 3).  Its F is a ranking
+#: estimate (up to about 17 % of the largest |F| off), not a value to quote.
 SCREENING = Fidelity(name="linear", mesh_size=4.0, channel_size=1.5, netgen=False, quadrature="exact")
 
 
