@@ -57,9 +57,9 @@ paper-sample:  ## 24-design stratified sample, linear on a uniform 1 mm screenin
 	$(CUPFLOW) plot loads $(OUT)/paper-sample.h5 --top 3 -o $(OUT)/paper-sample-loads.png
 	$(CUPFLOW) plot substrates $(OUT)/paper-sample.h5 $(OUT)/paper-sample-soft.h5 -o $(OUT)/paper-sample-substrates.png
 
-paper-two-stage:  ## all 1008 designs screened (about 20 min), then the top 10 + 48 stratified at the hyperelastic fidelity on 2/1/0.5 mm (about 45 min); agreement
+paper-two-stage:  ## all 1008 designs screened (about 20 min), then the top 20 + 48 stratified at the hyperelastic fidelity on 2/1/0.5 mm (about 40 min); agreement
 	mkdir -p $(OUT)
-	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-two-stage.h5 --refine-top 10 --agreement-sample 48 \
+	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-two-stage.h5 --refine-top 20 --agreement-sample 48 \
 	  --refine-sizes 2:1:0.5 -j $(JOBS) --timeout 1800
 	$(CUPFLOW) results agreement $(OUT)/paper-two-stage.h5
 	$(CUPFLOW) rank $(OUT)/paper-two-stage.h5 --load 16 --top 10 --fidelity hyperelastic
