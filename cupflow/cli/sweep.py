@@ -243,19 +243,10 @@ def sweep(  # type: ignore[no-untyped-def]
                 json.dumps(
                     {
                         "study": study.name,
-                        "designs": len(plan.designs),
-                        "cases": plan.n_cases,
-                        "skipped": plan.skipped,
-                        "retried": plan.retried,
-                        "jobs": len(plan.jobs),
-                        "pending_cases": plan.pending_cases,
-                        "fidelity": plan.fidelity.params(),
+                        **_plan_json(plan, est),
                         "substrate": plan.study.substrate.params(),
                         "loads_kPa": list(study.loads),
                         "workers": workers,
-                        "seconds_per_case": est.seconds_per_case,
-                        "estimate_source": est.source,
-                        "estimate_wall_s": est.wall_s,
                     },
                     indent=2,
                 )
