@@ -7,7 +7,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 CUPFLOW := $(BIN)/cupflow
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
-APT_PACKAGES := freefem++ libfreefem++ libfreefem++-dev libopenblas0-pthread \
+APT_PACKAGES := freefem++ libfreefem++ libfreefem++-dev libmumps-seq-dev libopenblas0-pthread \
 	libglu1-mesa libxcursor1 libxinerama1 libxft2 libxrender1 python3-venv
 JOBS ?= $(shell nproc)
 OUT ?= results

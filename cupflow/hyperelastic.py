@@ -39,7 +39,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cupflow import render, tools
+from cupflow import plugin, render, tools
 from cupflow.errors import RenderError, SolveError
 from cupflow.labels import SURFACES
 from cupflow.result import P0_KPA, Fidelity, LoadResult, SolveReport, attachment_force
@@ -289,6 +289,7 @@ def hyperelastic_context(
         "mesh_file": render.fname(mesh_file, quote=False),
         "result_file": render.fname(result_file, quote=False),
         "solver_plugin": plugin,
+        "solver_lparams": list(render.SOLVER_LPARAMS.get(solver, ())),
         "all_labels": sorted(SURFACES.values()),
         **{name: SURFACES[name] for name in ("base", "channel", "chamber", "sym_x", "sym_y", "sym_z")},
         "C1": float(material.C1),
@@ -557,6 +558,7 @@ def solve_hyperelastic_mesh(
         write_vtu=keep_vtu,
     )
     report = SolveReport(results=[])
+    plugin.ensure_for(fidelity.solver)
     ff = tools.freefem()
     report.freefem_version = ff.version
     with _Workdir(workdir) as wd:

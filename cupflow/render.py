@@ -33,12 +33,23 @@ from cupflow.labels import SURFACES, VOLUMES
 TEMPLATES = ("linear.edp", "hyperelastic.edp")
 
 #: Names a template may print: FreeFEM plugins, elements, solvers.
-KNOWN_NAMES = frozenset({"MUMPS_seq", "UMFPACK64", "p2p1", "p2", "mumps", "umfpack64"})
+KNOWN_NAMES = frozenset({"MUMPS_seq", "UMFPACK64", "cupflow_mumps", "p2p1", "p2", "mumps", "mumps-ooc", "umfpack64"})
 
 #: cupflow solver name -> (FreeFEM plugin, symmetric storage).  MUMPS takes the
 #: symmetric (half) matrix, also for the indefinite P2/P1 system; the residual
-#: is checked anyway.
-SOLVER_PLUGINS: dict[str, tuple[str, bool]] = {"mumps": ("MUMPS_seq", True), "umfpack64": ("UMFPACK64", False)}
+#: is checked anyway.  ``mumps-ooc`` is the same MUMPS through cupflow's own
+#: plugin (:mod:`cupflow.plugin`) with its factors out of core.
+SOLVER_PLUGINS: dict[str, tuple[str, bool]] = {
+    "mumps": ("MUMPS_seq", True),
+    "mumps-ooc": ("cupflow_mumps", True),
+    "umfpack64": ("UMFPACK64", False),
+}
+
+#: The ``lparams`` (index, value) pairs a solver passes to ``set`` (cupflow_mumps
+#: only, ``plugins/cupflow_mumps.cpp``): SYM = 1 as FreeFEM's MUMPS_seq
+#: (index -1), ICNTL(22) = 1 out-of-core factors, keep the analysis for the
+#: next matrix of the same pattern (index 0).
+SOLVER_LPARAMS: dict[str, tuple[int, ...]] = {"mumps-ooc": (-1, 1, 22, 1, 0, 1)}
 
 #: File names inside a work folder that the scripts read and write.
 MESH_FILE = "mesh.msh"
@@ -115,6 +126,19 @@ def labels(values: Any) -> str:
     return _Checked(", ".join(label(v) for v in values))
 
 
+def ints(values: Any) -> str:
+    """A comma-separated list of integers."""
+    _defined(values)
+    if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
+        raise RenderError(f"{values!r} is not a list of integers.")
+    out = []
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, int) or abs(v) > 2**31 - 1:
+            raise RenderError(f"{v!r} is not a 32-bit integer.")
+        out.append(str(v))
+    return _Checked(", ".join(out))
+
+
 def ident(value: Any, quote: bool = False) -> str:
     """A known name (plugin, element, solver), optionally in double quotes."""
     _defined(value)
@@ -148,6 +172,7 @@ FILTERS = {
     "label": label,
     "region": region,
     "labels": labels,
+    "ints": ints,
     "ident": ident,
     "fname": fname,
     "token": token,
@@ -265,6 +290,7 @@ def linear_context(
         "element": element,
         "solver": solver,
         "solver_plugin": plugin,
+        "solver_lparams": list(SOLVER_LPARAMS.get(solver, ())),
         "sym": sym,
         "all_labels": sorted(SURFACES.values()),
         **{name: SURFACES[name] for name in ("base", "channel", "chamber", "sym_x", "sym_y", "sym_z")},

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cupflow import render, tools
+from cupflow import plugin, render, tools
 from cupflow.design import Design, Substrate
 from cupflow.errors import MeshError, SolveError
 from cupflow.result import P0_KPA, Fidelity, LoadResult, SolveReport, attachment_force
@@ -384,6 +384,7 @@ def _run_linear(
     slab_factor: float = 1.0,
 ) -> SolveReport:
     """Render, run, check, couple.  Raises SolveError on a FreeFEM failure."""
+    plugin.ensure_for(fidelity.solver)
     ff = tools.freefem()
     report.freefem_version = ff.version
     script = linear_script(

@@ -47,9 +47,17 @@ class FreeFem:
 
     def env(self, base: dict[str, str] | None = None) -> dict[str, str]:
         """Environment for a FreeFEM child: plugin path set, one thread for every BLAS."""
+        from cupflow import plugin  # cupflow's own plugin, where it was built
+
         env = dict(os.environ if base is None else base)
+        parts = [self.plugin_dir]
+        own = plugin.built()
+        if own is not None:
+            parts.append(str(own))
         old = env.get("FF_LOADPATH", "")
-        env["FF_LOADPATH"] = self.plugin_dir if not old else f"{self.plugin_dir}{os.pathsep}{old}"
+        if old:
+            parts.append(old)
+        env["FF_LOADPATH"] = ";".join(parts)  # FreeFEM splits its search path on ";"
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             env[var] = "1"
         return env
@@ -146,7 +154,7 @@ def _dpkg_plugin_dirs() -> list[str]:
 def plugin_dir() -> str:
     """The folder holding ``msh3.so`` and ``gmsh.so`` (``$FF_LOADPATH`` first)."""
     candidates: list[str] = []
-    for part in os.environ.get("FF_LOADPATH", "").split(os.pathsep):
+    for part in re.split(r"[;:]", os.environ.get("FF_LOADPATH", "")):  # FreeFEM splits on ";"
         if part:
             candidates.append(part)
     candidates.extend(PLUGIN_DIRS)
@@ -280,6 +288,18 @@ def doctor() -> list[Check]:
             checks.append(Check(mod, True, str(getattr(m, "__version__", "installed"))))
         except ImportError:
             checks.append(Check(mod, False, "not installed", fix))
+    checks.append(_own_plugin())
     if ff is not None:
         checks.append(_smoke_test(ff))
     return checks
+
+
+def _own_plugin() -> Check:
+    """cupflow's MUMPS plugin (solver ``mumps-ooc``): built now if it is not yet."""
+    from cupflow import plugin
+
+    try:
+        folder = plugin.ensure()
+    except InstallError as err:
+        return Check(f"{plugin.NAME} plugin (solver mumps-ooc)", False, str(err), plugin.APT_FIX)
+    return Check(f"{plugin.NAME} plugin (solver mumps-ooc)", True, str(folder / f"{plugin.NAME}.so"))

@@ -1,0 +1,158 @@
+"""cupflow's own MUMPS plugin (plugins/cupflow_mumps.cpp), built with ff-c++ and run by the real FreeFEM.
+
+Its answers are checked against FreeFEM's MUMPS_seq on the same systems (an
+independent build of the same factorisation), its failures against matrices
+that are singular by construction.
+"""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from cupflow import plugin, tools
+from cupflow.design import preset
+from cupflow.errors import RenderError
+from cupflow.hyperelastic import solve_hyperelastic_mesh
+from cupflow.mesh import build_cup_mesh, build_sphere_octant_mesh
+from cupflow.render import ints
+from cupflow.result import Fidelity
+from cupflow.solve import solve_mesh
+
+
+@pytest.fixture(scope="module")
+def ff() -> tools.FreeFem:
+    plugin.ensure()
+    return tools.freefem()
+
+
+def _run(ff: tools.FreeFem, folder: Path, body: str) -> subprocess.CompletedProcess[str]:
+    """Run a FreeFEM script that loads the plugin; stdout and stderr together."""
+    (folder / "t.edp").write_text(f'load "msh3"\nload "{plugin.NAME}"\n' + body)
+    return subprocess.run(
+        [ff.binary, "-nw", "-v", "0", "t.edp"],
+        cwd=folder,
+        env=ff.env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+
+
+# A P1 Laplacian on a cube with Dirichlet walls: SPD, its solution positive inside.
+_LAPLACE = """
+mesh3 Th = cube(6, 6, 6);
+fespace Vh(Th, P1);
+varf va(u, v) = int3d(Th)(dx(u)*dx(v) + dy(u)*dy(v) + dz(u)*dz(v)) + int3d(Th)(v) + on(1, 2, 3, 4, 5, 6, u = 0);
+real[int] b = va(0, Vh);
+"""
+
+
+def test_plugin_builds_once_into_its_folder(ff: tools.FreeFem) -> None:
+    folder = plugin.ensure()
+    so = folder / f"{plugin.NAME}.so"
+    assert so.is_file() and plugin.built() == folder
+    stamp = so.stat().st_mtime_ns
+    assert plugin.ensure() == folder and so.stat().st_mtime_ns == stamp  # no rebuild
+    assert str(folder) in ff.env()["FF_LOADPATH"]
+
+
+def test_plugin_solves_as_mumps_seq_and_reuses_the_analysis(ff: tools.FreeFem, tmp_path: Path) -> None:
+    body = (
+        'load "MUMPS_seq"\n'
+        + _LAPLACE
+        + """
+matrix A0 = va(Vh, Vh, sym = 1);
+set(A0, solver = "MUMPSSEQ", sym = 1);
+real[int] x0 = A0^-1 * b;
+int[int] lp = [0, 1, -2, 2, 22, 1];
+for (int k = 1; k <= 2; k++) {
+    matrix A = va(Vh, Vh, sym = 1);
+    A = (1. * k) * A;
+    set(A, solver = "CUPFLOWMUMPS", sym = 1, lparams = lp);
+    real[int] x = A^-1 * b;
+    x = (1. * k) * x - x0;
+    cout << "cupflow-diff " << k << " " << x.linfty / x0.linfty << endl;
+}
+"""
+    )
+    run = _run(ff, tmp_path, body)
+    assert run.returncode == 0, run.stdout + run.stderr
+    diffs = [float(line.split()[2]) for line in run.stdout.splitlines() if line.startswith("cupflow-diff")]
+    assert len(diffs) == 2 and max(diffs) < 1e-12
+    # the second matrix has the first's pattern: its analysis is reused, the first's was not
+    assert run.stdout.count("analysis reused") == 1
+    assert not list(tmp_path.glob("cupflow_ooc_*"))  # the out-of-core files are gone at the end
+
+
+def test_plugin_poisons_the_solution_of_a_singular_matrix(ff: tools.FreeFem, tmp_path: Path) -> None:
+    """A zero matrix: MUMPS's factorisation fails, the solution is NaN (never b or zero)."""
+    body = """
+mesh3 Th = cube(3, 3, 3);
+fespace Vh(Th, P1);
+varf va(u, v) = int3d(Th)(dx(u)*dx(v) + dy(u)*dy(v) + dz(u)*dz(v));
+matrix A = va(Vh, Vh);
+A = 0. * A;
+int[int] lp = [22, 1];
+set(A, solver = "CUPFLOWMUMPS", lparams = lp);
+real[int] b(Vh.ndof);
+b = 1.;
+real[int] x = A^-1 * b;
+if (x[0] != x[0]) exit(3);  // NaN: the failure reached the script
+cout << "cupflow-solved " << x.linfty << endl;
+"""
+    run = _run(ff, tmp_path, body)
+    assert run.returncode == 3, run.stdout
+    assert "cupflow-solved" not in run.stdout
+    assert "cupflow_mumps: factorisation failed" in run.stdout
+
+
+@pytest.mark.parametrize("bad", ["[1, 2, 3]", "[61, 1]"])
+def test_plugin_refuses_bad_parameters(ff: tools.FreeFem, tmp_path: Path, bad: str) -> None:
+    body = _LAPLACE + f'matrix A = va(Vh, Vh);\nint[int] lp = {bad};\nset(A, solver = "CUPFLOWMUMPS", lparams = lp);\n'
+    run = _run(ff, tmp_path, body)
+    assert run.returncode != 0
+    assert "cupflow_mumps:" in run.stdout + run.stderr
+
+
+def test_ints_filter_refuses_what_is_not_an_integer() -> None:
+    assert ints([22, 1, -1]) == "22, 1, -1"
+    for bad in ("22", [True], [1.5], [2**40], 7):
+        with pytest.raises(RenderError):
+            ints(bad)
+
+
+def test_linear_mumps_ooc_gives_the_mumps_answer(tmp_path: Path) -> None:
+    mesh = build_sphere_octant_mesh(tmp_path / "octant.msh", 5.0, 10.0, 1.0).path
+    out = {}
+    for solver in ("mumps", "mumps-ooc"):
+        rep = solve_mesh(mesh, [1.0], V0=1e6, area=1.0, fidelity=Fidelity(solver=solver), workdir=tmp_path / solver)
+        (r,) = rep.results
+        assert r.ok, r.reason
+        out[solver] = r.extras["b_mm3_per_kPa"]
+        assert not list((tmp_path / solver).glob("cupflow_ooc_*"))
+    assert out["mumps-ooc"] == pytest.approx(out["mumps"], rel=1e-10)
+
+
+def test_hyperelastic_mumps_ooc_gives_the_mumps_answer(tmp_path: Path) -> None:
+    d = preset("design1")
+    mesh = tmp_path / "cup.msh"
+    build_cup_mesh(d, mesh, h=2.5, h_channel=2.5)
+    reps = {
+        s: solve_hyperelastic_mesh(
+            mesh,
+            [2.0, 16.0],
+            V0=d.V0,
+            area=d.A,
+            workdir=tmp_path / s,
+            fidelity=Fidelity(name="hyperelastic", mesh_size=2.5, solver=s),
+        )
+        for s in ("mumps", "mumps-ooc")
+    }
+    for a, b in zip(reps["mumps-ooc"].results, reps["mumps"].results, strict=True):
+        assert a.ok and b.ok, (a.reason, b.reason)
+        assert a.F_N == pytest.approx(b.F_N, rel=1e-8)
+    assert reps["mumps-ooc"].timings["tangents"] == reps["mumps"].timings["tangents"]
