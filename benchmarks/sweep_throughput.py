@@ -7,6 +7,7 @@ of all 1008 designs.
 
     python benchmarks/sweep_throughput.py                 # 4 designs, mesh size 1.0 mm
     python benchmarks/sweep_throughput.py --sample 6 --mesh-size 2.0 --workers 1,2,4
+    python benchmarks/sweep_throughput.py --fidelities hyperelastic --sizes 2:1:0.5 --sample 24 --workers 2
 
 Two-stage mode: the real ``cupflow sweep --refine-top K --agreement-sample N``
 study of the whole spec with one worker count, kept in --results, and the
@@ -26,7 +27,7 @@ from pathlib import Path
 
 from cupflow import load_study
 from cupflow.analysis import agreement
-from cupflow.result import FIDELITIES
+from cupflow.result import FIDELITIES, Fidelity
 from cupflow.store import read_results
 from cupflow.sweep import format_duration, make_plan, run_sweep, run_two_stage
 
@@ -34,12 +35,22 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def measure(
-    spec: Path, fidelity: str, workers: int, sample: int, seed: int, mesh_size: float | None, timeout: float | None
+    spec: Path,
+    fidelity: str,
+    workers: int,
+    sample: int,
+    seed: int,
+    mesh_size: float | None,
+    timeout: float | None,
+    sizes: tuple[float, float, float] | None = None,
 ) -> dict[str, float | int | str]:
     study = load_study(spec)
+    fid: str | Fidelity = fidelity
+    if sizes is not None:  # a graded mesh: bulk, channel walls, singular edges
+        fid = Fidelity(name=fidelity, mesh_size=sizes[0], channel_size=sizes[1], edge_size=sizes[2])
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.h5"
-        plan = make_plan(study, out, fidelity=fidelity, mesh_size=mesh_size, sample=sample, seed=seed, timeout=timeout)
+        plan = make_plan(study, out, fidelity=fid, mesh_size=mesh_size, sample=sample, seed=seed, timeout=timeout)
         t0 = time.perf_counter()
         summary = run_sweep(plan, out, workers=workers, progress=False)
         wall = time.perf_counter() - t0
@@ -66,7 +77,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", default="1,2", help="comma-separated worker counts")
     ap.add_argument("--fidelities", default=",".join(FIDELITIES))
-    ap.add_argument("--mesh-size", type=float, default=None, help="mm (default: Fidelity's, 1.0)")
+    ap.add_argument("--mesh-size", type=float, default=None, help="mm, a uniform mesh (default: the production mesh)")
+    ap.add_argument("--sizes", default=None, metavar="MESH:CHANNEL:EDGE", help="a graded mesh's sizes in mm")
     ap.add_argument("--timeout", type=float, default=1800.0, help="seconds per design")
     ap.add_argument("--two-stage", default=None, metavar="K,N", help="run the two-stage study: top K plus N sample")
     ap.add_argument("--refine-sizes", default=None, metavar="MESH:CHANNEL:EDGE", help="two-stage: stage 2's mesh")
@@ -78,7 +90,8 @@ def main() -> None:
     rows = []
     for fid in args.fidelities.split(","):
         for j in (int(w) for w in args.workers.split(",")):
-            r = measure(args.spec, fid, j, args.sample, args.seed, args.mesh_size, args.timeout)
+            sizes = tuple(float(v) for v in args.sizes.split(":")) if args.sizes else None
+            r = measure(args.spec, fid, j, args.sample, args.seed, args.mesh_size, args.timeout, sizes)  # type: ignore[arg-type]
             rows.append(r)
             if r["failed"] == r["cases"]:
                 print(f"{fid:>12}  -j {j}: every case failed ({r['reason']}); fidelity unavailable here")

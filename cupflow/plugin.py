@@ -3,10 +3,10 @@
 FreeFEM's ``MUMPS_seq`` fixes MUMPS's controls.  ``cupflow_mumps`` is a
 small sequential MUMPS interface that takes them from the script
 (``lparams``/``dparams`` pairs) and keeps the analysis between matrices of one
-sparsity pattern.  cupflow uses it for out-of-core factors (the ``mumps-ooc``
-solver: the factors go to disk in the work folder, so a worker's resident
-memory stays a fraction of the in-core peak) and analysis reuse in the
-hyperelastic Newton loop.
+sparsity pattern.  cupflow uses it for analysis reuse in the hyperelastic
+Newton loop (solver ``mumps-keep``) and for out-of-core factors (``mumps-ooc``:
+the factors go to disk in the work folder, so a worker's resident memory
+stays about half the in-core peak).
 
 The plugin is compiled once per source and FreeFEM version with ``ff-c++``
 (``libfreefem++-dev``) against Debian's sequential MUMPS
@@ -116,7 +116,7 @@ def ensure() -> Path:
 
 
 def ensure_for(solver: str) -> None:
-    """Build the plugin first if cupflow's ``solver`` name needs it (``mumps-ooc``)."""
+    """Build the plugin first if cupflow's ``solver`` name needs it (``mumps-keep``, ``mumps-ooc``)."""
     from cupflow.render import SOLVER_PLUGINS
 
     if SOLVER_PLUGINS.get(solver, ("",))[0] == NAME:

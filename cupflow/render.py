@@ -33,23 +33,37 @@ from cupflow.labels import SURFACES, VOLUMES
 TEMPLATES = ("linear.edp", "hyperelastic.edp")
 
 #: Names a template may print: FreeFEM plugins, elements, solvers.
-KNOWN_NAMES = frozenset({"MUMPS_seq", "UMFPACK64", "cupflow_mumps", "p2p1", "p2", "mumps", "mumps-ooc", "umfpack64"})
+KNOWN_NAMES = frozenset(
+    {
+        "MUMPS_seq",
+        "UMFPACK64",
+        "cupflow_mumps",
+        "p2p1",
+        "p2",
+        "mumps",
+        "mumps-keep",
+        "mumps-ooc",
+        "umfpack64",
+    }
+)
 
 #: cupflow solver name -> (FreeFEM plugin, symmetric storage).  MUMPS takes the
 #: symmetric (half) matrix, also for the indefinite P2/P1 system; the residual
-#: is checked anyway.  ``mumps-ooc`` is the same MUMPS through cupflow's own
-#: plugin (:mod:`cupflow.plugin`) with its factors out of core.
+#: is checked anyway.  ``mumps-keep`` is the same MUMPS through cupflow's own
+#: plugin (:mod:`cupflow.plugin`), which keeps the analysis for the next matrix
+#: of the same pattern; ``mumps-ooc`` also puts the factors out of core.
 SOLVER_PLUGINS: dict[str, tuple[str, bool]] = {
     "mumps": ("MUMPS_seq", True),
+    "mumps-keep": ("cupflow_mumps", True),
     "mumps-ooc": ("cupflow_mumps", True),
     "umfpack64": ("UMFPACK64", False),
 }
 
 #: The ``lparams`` (index, value) pairs a solver passes to ``set`` (cupflow_mumps
 #: only, ``plugins/cupflow_mumps.cpp``): SYM = 1 as FreeFEM's MUMPS_seq
-#: (index -1), ICNTL(22) = 1 out-of-core factors, keep the analysis for the
-#: next matrix of the same pattern (index 0).
-SOLVER_LPARAMS: dict[str, tuple[int, ...]] = {"mumps-ooc": (-1, 1, 22, 1, 0, 1)}
+#: (index -1), keep the analysis for the next matrix of the same pattern
+#: (index 0), ICNTL(22) = 1 out-of-core factors.
+SOLVER_LPARAMS: dict[str, tuple[int, ...]] = {"mumps-keep": (-1, 1, 0, 1), "mumps-ooc": (-1, 1, 0, 1, 22, 1)}
 
 #: File names inside a work folder that the scripts read and write.
 MESH_FILE = "mesh.msh"

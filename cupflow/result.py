@@ -15,7 +15,7 @@ from cupflow.errors import DesignError
 
 FIDELITIES = ("linear", "hyperelastic")
 ELEMENTS = ("p2p1", "p2")  # Taylor-Hood mixed u-p (default), plain P2 displacement
-SOLVERS = ("mumps", "mumps-ooc", "umfpack64")
+SOLVERS = ("mumps", "mumps-keep", "mumps-ooc", "umfpack64")
 #: Volume quadrature of the linear stiffness: FreeFEM's default rule, or the
 #: 4-point rule exact for degree 2 ("exact": the P2/P1 and P2 stiffness with
 #: piecewise-constant moduli on straight tetrahedra is a degree-2 polynomial, so
@@ -39,6 +39,21 @@ PRODUCTION: dict[str, dict[str, float | None]] = {
 }
 
 
+#: The sparse solver each fidelity uses unless told otherwise.  The
+#: hyperelastic Newton loop factorises several tangents of one pattern:
+#: cupflow's own MUMPS plugin keeps the analysis between them
+#: (``mumps-keep``), 10-20 % faster than FreeFEM's MUMPS_seq with the same
+#: numbers (docs/performance.md).  The linear fidelity factorises once, which
+#: MUMPS_seq does as fast.  ``mumps-ooc`` (the plugin with the factors out of
+#: core) takes about half the memory for about 25 % more time: the choice when
+#: memory is short.
+DEFAULT_SOLVER = {"linear": "mumps", "hyperelastic": "mumps-keep"}
+
+#: Solvers that factorise exactly as another does (same MUMPS, same controls),
+#: so give the same numbers: a case's id names the one they share.
+SAME_NUMBERS_AS = {"mumps-keep": "mumps", "mumps-ooc": "mumps"}
+
+
 @dataclass(frozen=True)
 class Fidelity:
     """How a design is solved.  Sizes in mm."""
@@ -49,7 +64,7 @@ class Fidelity:
     mesh_size: float = None  # type: ignore[assignment]  # element size away from the channel and the edges
     channel_size: float | None = None  # element size on the channel walls (None: mesh_size)
     element: str = "p2p1"
-    solver: str = "mumps"
+    solver: str = None  # type: ignore[assignment]  # None: DEFAULT_SOLVER of the fidelity
     edge_size: float | None = None  # element size along the singular edges (None: no edge refinement)
     netgen: bool = True  # optimise the tetrahedra with Netgen after gmsh's own pass (False: gmsh's only, faster)
     quadrature: str = "default"  # linear stiffness: "default" (FreeFEM's rule) or "exact" (degree 2, cheaper)
@@ -66,6 +81,8 @@ class Fidelity:
                 object.__setattr__(self, "edge_size", prod["edge_size"])
         if self.element not in ELEMENTS:
             raise DesignError(f"element {self.element!r} is unknown; pick one of {', '.join(ELEMENTS)}.")
+        if self.solver is None:
+            object.__setattr__(self, "solver", DEFAULT_SOLVER[self.name])
         if self.solver not in SOLVERS:
             raise DesignError(f"solver {self.solver!r} is unknown; pick one of {', '.join(SOLVERS)}.")
         if not isinstance(self.netgen, bool):
@@ -96,8 +113,9 @@ class Fidelity:
     def params(self) -> dict[str, Any]:
         """What decides the numbers; ``edge_size`` only when set, ``netgen`` only when off and
         ``quadrature`` only when not the default (the ids of cases made before those options
-        existed stay as they were)."""
+        existed stay as they were); the solver by the numbers it gives (:data:`SAME_NUMBERS_AS`)."""
         d = asdict(self)
+        d["solver"] = SAME_NUMBERS_AS.get(d["solver"], d["solver"])
         if d["edge_size"] is None:
             del d["edge_size"]
         if d["netgen"]:

@@ -295,11 +295,11 @@ def doctor() -> list[Check]:
 
 
 def _own_plugin() -> Check:
-    """cupflow's MUMPS plugin (solver ``mumps-ooc``): built now if it is not yet."""
+    """cupflow's MUMPS plugin (solvers ``mumps-keep``, ``mumps-ooc``): built now if it is not yet."""
     from cupflow import plugin
 
     try:
         folder = plugin.ensure()
     except InstallError as err:
-        return Check(f"{plugin.NAME} plugin (solver mumps-ooc)", False, str(err), plugin.APT_FIX)
-    return Check(f"{plugin.NAME} plugin (solver mumps-ooc)", True, str(folder / f"{plugin.NAME}.so"))
+        return Check(f"{plugin.NAME} plugin (solvers mumps-keep, mumps-ooc)", False, str(err), plugin.APT_FIX)
+    return Check(f"{plugin.NAME} plugin (solvers mumps-keep, mumps-ooc)", True, str(folder / f"{plugin.NAME}.so"))

@@ -18,7 +18,7 @@ from cupflow.errors import RenderError
 from cupflow.hyperelastic import solve_hyperelastic_mesh
 from cupflow.mesh import build_cup_mesh, build_sphere_octant_mesh
 from cupflow.render import ints
-from cupflow.result import Fidelity
+from cupflow.result import SCREENING, Fidelity
 from cupflow.solve import solve_mesh
 
 
@@ -137,7 +137,7 @@ def test_linear_mumps_ooc_gives_the_mumps_answer(tmp_path: Path) -> None:
     assert out["mumps-ooc"] == pytest.approx(out["mumps"], rel=1e-10)
 
 
-def test_hyperelastic_mumps_ooc_gives_the_mumps_answer(tmp_path: Path) -> None:
+def test_hyperelastic_plugin_solvers_give_the_mumps_answer(tmp_path: Path) -> None:
     d = preset("design1")
     mesh = tmp_path / "cup.msh"
     build_cup_mesh(d, mesh, h=2.5, h_channel=2.5)
@@ -150,9 +150,22 @@ def test_hyperelastic_mumps_ooc_gives_the_mumps_answer(tmp_path: Path) -> None:
             workdir=tmp_path / s,
             fidelity=Fidelity(name="hyperelastic", mesh_size=2.5, solver=s),
         )
-        for s in ("mumps", "mumps-ooc")
+        for s in ("mumps", "mumps-keep", "mumps-ooc")
     }
-    for a, b in zip(reps["mumps-ooc"].results, reps["mumps"].results, strict=True):
-        assert a.ok and b.ok, (a.reason, b.reason)
-        assert a.F_N == pytest.approx(b.F_N, rel=1e-8)
-    assert reps["mumps-ooc"].timings["tangents"] == reps["mumps"].timings["tangents"]
+    for s in ("mumps-keep", "mumps-ooc"):
+        for a, b in zip(reps[s].results, reps["mumps"].results, strict=True):
+            assert a.ok and b.ok, (a.reason, b.reason)
+            assert a.F_N == pytest.approx(b.F_N, rel=1e-8)
+        assert reps[s].timings["tangents"] == reps["mumps"].timings["tangents"] > 1
+
+
+def test_mumps_keep_is_the_hyperelastic_default_and_shares_the_mumps_ids() -> None:
+    from cupflow.design import Substrate
+    from cupflow.ids import case_id
+
+    assert Fidelity(name="hyperelastic").solver == "mumps-keep"
+    assert Fidelity().solver == "mumps" and SCREENING.solver == "mumps"
+    d, sub = preset("design1"), Substrate()
+    ids = {s: case_id(d, sub, 16.0, Fidelity(solver=s)) for s in ("mumps", "mumps-keep", "mumps-ooc", "umfpack64")}
+    assert ids["mumps-ooc"] == ids["mumps-keep"] == ids["mumps"]  # the same factorisation: files resume across them
+    assert ids["umfpack64"] != ids["mumps"]

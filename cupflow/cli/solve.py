@@ -76,7 +76,12 @@ def parse_extent(text: str) -> float | None:
     show_default=True,
     help="p2p1: Taylor-Hood mixed displacement-pressure; p2: plain P2 displacement.",
 )
-@click.option("--solver", type=click.Choice(SOLVERS), default="mumps", show_default=True, help="Sparse direct solver.")
+@click.option(
+    "--solver",
+    type=click.Choice(SOLVERS),
+    default=None,
+    help="Sparse direct solver [default: mumps for linear, mumps-keep for hyperelastic].",
+)
 @click.option("--substrate", type=click.Choice(["rigid", "soft"]), default="rigid", show_default=True)
 @click.option("--slab-size", type=float, default=120.0, show_default=True, help="Soft slab's side in mm.")
 @click.option("--slab-thickness", type=float, default=5.0, show_default=True, help="Soft slab's thickness in mm.")

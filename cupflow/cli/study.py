@@ -10,7 +10,7 @@ import click
 from cupflow.cli import main
 from cupflow.cli.common import friendly, parse_loads
 from cupflow.design import PRESETS, preset
-from cupflow.result import ELEMENTS, FIDELITIES, SOLVERS, Fidelity
+from cupflow.result import DEFAULT_SOLVER, ELEMENTS, FIDELITIES, SOLVERS, Fidelity
 
 
 def parse_levels(text: str | None) -> int | list[tuple[float, ...]] | None:
@@ -67,7 +67,12 @@ def study() -> None:
 )
 @click.option("--loads", default="2,9,16", show_default=True, help="Input pressures in kPa, comma separated.")
 @click.option("--elements", default=",".join(ELEMENTS), show_default=True, help="Element choices, comma separated.")
-@click.option("--solver", type=click.Choice(SOLVERS), default="mumps", show_default=True)
+@click.option(
+    "--solver",
+    type=click.Choice(SOLVERS),
+    default=None,
+    help="Sparse direct solver [default: mumps for linear, mumps-keep for hyperelastic].",
+)
 @click.option(
     "--measure",
     type=click.Choice(["unknowns", "h"]),
@@ -92,7 +97,7 @@ def convergence(
     extra: str | None,
     loads: str,
     elements: str,
-    solver: str,
+    solver: str | None,
     measure: str,
     out_dir: str | None,
     timeout: float | None,
@@ -130,7 +135,7 @@ def convergence(
         raise click.BadParameter("--extra takes mesh:channel[:edge] sizes (1:1,2:1:0.5), not a count.")
     df = convergence_study(
         design,
-        Fidelity(name=fidelity, solver=solver),
+        Fidelity(name=fidelity, solver=solver or DEFAULT_SOLVER[fidelity]),
         levels=parse_levels(levels),
         loads=parse_loads(loads),
         elements=parse_elements(elements),
