@@ -65,12 +65,22 @@ def _key(src: Path, ffcpp: str) -> str:
 
 
 def build_dir() -> Path:
-    """Where the built plugin lives (``$CUPFLOW_PLUGIN_DIR`` or the user's cache)."""
+    """Where the built plugin lives: ``$CUPFLOW_PLUGIN_DIR``, else the user's cache, else (a
+    home that cannot be written) the temporary folder."""
     env = os.environ.get("CUPFLOW_PLUGIN_DIR")
     if env:
         return Path(env)
-    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    return cache / "cupflow" / "plugins" / _key(source(), _ffcpp())
+    key = _key(source(), _ffcpp())
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "cupflow" / "plugins" / key
+    if (cache / f"{NAME}.so").is_file():
+        return cache
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        if os.access(cache, os.W_OK):
+            return cache
+    except OSError:
+        pass
+    return Path(tempfile.gettempdir()) / f"cupflow-plugins-{os.getuid()}" / key
 
 
 def built() -> Path | None:
