@@ -42,8 +42,9 @@ PRODUCTION: dict[str, dict[str, float | None]] = {
 #: The sparse solver each fidelity uses unless told otherwise.  The
 #: hyperelastic Newton loop factorises several tangents of one pattern:
 #: cupflow's own MUMPS plugin keeps the analysis between them
-#: (``mumps-keep``), 10-20 % faster than FreeFEM's MUMPS_seq with the same
-#: numbers (docs/performance.md).  The linear fidelity factorises once, which
+#: (``mumps-keep``): 1-4 % faster than FreeFEM's MUMPS_seq with the same
+#: numbers, and a failed factorisation gives NaN, never a stale solution
+#: (docs/performance.md).  The linear fidelity factorises once, which
 #: MUMPS_seq does as fast.  ``mumps-ooc`` (the plugin with the factors out of
 #: core) takes about half the memory for about 25 % more time: the choice when
 #: memory is short.

@@ -1,0 +1,72 @@
+"""One design's solve with each sparse solver on one mesh: time, factorisations, peak memory, F.
+
+    PYTHONPATH=. python benchmarks/solvers.py [--preset design1] [--fidelity hyperelastic]
+        [--sizes 2:1:0.5] [--solvers mumps,mumps-keep,mumps-ooc]
+
+The mesh is built once and every solver solves it, so the rows differ only
+in the solver.  ``max |dF/F|`` is against the first solver's F.  Figures go to
+docs/performance.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from cupflow import PRESETS
+from cupflow.hyperelastic import solve_hyperelastic_mesh
+from cupflow.mesh import build_cup_mesh
+from cupflow.result import SOLVERS, Fidelity
+from cupflow.solve import solve_mesh
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="design1", choices=sorted(PRESETS))
+    ap.add_argument("--fidelity", default="hyperelastic", choices=["linear", "hyperelastic"])
+    ap.add_argument("--sizes", default="2:1:0.5", metavar="MESH:CHANNEL:EDGE", help="the graded mesh, mm")
+    ap.add_argument("--solvers", default="mumps,mumps-keep,mumps-ooc")
+    ap.add_argument("--loads", default="2,9,16")
+    args = ap.parse_args(argv)
+    solvers = args.solvers.split(",")
+    for s in solvers:
+        if s not in SOLVERS:
+            ap.error(f"solver {s!r} is unknown; pick from {', '.join(SOLVERS)}")
+    h, hc, he = (float(v) for v in args.sizes.split(":"))
+    loads = [float(v) for v in args.loads.split(",")]
+    design = PRESETS[args.preset]
+    with tempfile.TemporaryDirectory() as tmp:
+        mesh = Path(tmp) / "cup.msh"
+        info = build_cup_mesh(design, mesh, h=h, h_channel=hc, h_edge=he)
+        print(f"{args.preset}, {args.fidelity}, mesh {args.sizes} mm: {info.nodes} nodes, {info.tetrahedra} tetrahedra")
+        ref: list[float] | None = None
+        for s in solvers:
+            fid = Fidelity(name=args.fidelity, mesh_size=h, channel_size=hc, edge_size=he, solver=s)
+            t0 = time.perf_counter()
+            if args.fidelity == "hyperelastic":
+                rep = solve_hyperelastic_mesh(mesh, loads, design.V0, design.A, workdir=Path(tmp) / s, fidelity=fid)
+            else:
+                rep = solve_mesh(mesh, loads, V0=design.V0, area=design.A, fidelity=fid, workdir=Path(tmp) / s)
+            wall = time.perf_counter() - t0
+            F = [r.F_N if r.ok and r.F_N is not None else float("nan") for r in rep.results]
+            ref = ref or F
+            dev = max(abs(a - b) / abs(b) for a, b in zip(F, ref, strict=True))
+            t = rep.timings
+            factor = t.get("factor_s", float("nan"))
+            extra = f", {t['tangents']:.0f} tangents, {t['broyden_steps']:.0f} Broyden steps" if "tangents" in t else ""
+            print(
+                f"  {s:11s} {rep.mesh.get('unknowns', 0):>8} unknowns  wall {wall:7.1f} s  "
+                f"factor+solves {factor:6.1f} s  peak {(rep.peak_memory_MB or 0) / 1024:5.2f} GB{extra}  "
+                f"F = {', '.join(f'{v:.6f}' for v in F)} N  max |dF/F| {dev:.1e}",
+                flush=True,
+            )
+    print(f"load {os.getloadavg()[0]:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
