@@ -84,6 +84,7 @@ figures:  ## the plots of the stored studies
 
 benchmarks:  ## speed and error figures (minutes)
 	$(BIN)/python benchmarks/solve_one.py
+	$(BIN)/python benchmarks/solvers.py
 
 clean:  ## remove build products and results
 	rm -rf build dist *.egg-info $(OUT) .pytest_cache .mypy_cache .ruff_cache
