@@ -26,6 +26,7 @@ import tempfile
 from pathlib import Path
 
 from cupflow.errors import InstallError
+from cupflow.render import SOLVER_PLUGINS
 
 #: The plugin's name, as ``load "cupflow_mumps"`` names it.
 NAME = "cupflow_mumps"
@@ -127,7 +128,5 @@ def ensure() -> Path:
 
 def ensure_for(solver: str) -> None:
     """Build the plugin first if cupflow's ``solver`` name needs it (``mumps-keep``, ``mumps-ooc``)."""
-    from cupflow.render import SOLVER_PLUGINS
-
     if SOLVER_PLUGINS.get(solver, ("",))[0] == NAME:
         ensure()

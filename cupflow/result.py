@@ -46,8 +46,8 @@ PRODUCTION: dict[str, dict[str, float | None]] = {
 #: numbers, and a failed factorisation gives NaN, never a stale solution
 #: (docs/performance.md).  The linear fidelity factorises once, which
 #: MUMPS_seq does as fast.  ``mumps-ooc`` (the plugin with the factors out of
-#: core) takes about half the memory for about 25 % more time: the choice when
-#: memory is short.
+#: core) takes about half the memory for 17 % more time (hyperelastic; 25 % more
+#: on one linear factorisation): the choice when memory is short.
 DEFAULT_SOLVER = {"linear": "mumps", "hyperelastic": "mumps-keep"}
 
 #: Solvers that factorise exactly as another does (same MUMPS, same controls),

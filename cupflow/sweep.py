@@ -40,7 +40,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -70,14 +70,7 @@ EXECUTORS = ("process", "dask")
 #: Stage 1 of a two-stage study (:func:`run_two_stage`, ``cupflow sweep --refine-top``):
 #: the screening fidelity (:data:`cupflow.result.SCREENING`, chosen by
 #: ``benchmarks/screening.py``), as keyword arguments of :class:`~cupflow.result.Fidelity`.
-SCREENING_FIDELITY_KW: dict[str, Any] = {
-    "name": SCREENING.name,
-    "mesh_size": SCREENING.mesh_size,
-    "channel_size": SCREENING.channel_size,
-    "edge_size": SCREENING.edge_size,
-    "netgen": SCREENING.netgen,
-    "quadrature": SCREENING.quadrature,
-}
+SCREENING_FIDELITY_KW: dict[str, Any] = {f.name: getattr(SCREENING, f.name) for f in fields(SCREENING)}
 
 
 # Plans --------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from cupflow import plugin
 from cupflow.errors import InstallError
 
 #: What installs everything a solve needs on Debian/Ubuntu.
@@ -47,11 +48,9 @@ class FreeFem:
 
     def env(self, base: dict[str, str] | None = None) -> dict[str, str]:
         """Environment for a FreeFEM child: plugin path set, one thread for every BLAS."""
-        from cupflow import plugin  # cupflow's own plugin, where it was built
-
         env = dict(os.environ if base is None else base)
         parts = [self.plugin_dir]
-        own = plugin.built()
+        own = plugin.built()  # cupflow's own plugin, where it was built
         if own is not None:
             parts.append(str(own))
         old = env.get("FF_LOADPATH", "")
@@ -296,10 +295,9 @@ def doctor() -> list[Check]:
 
 def _own_plugin() -> Check:
     """cupflow's MUMPS plugin (solvers ``mumps-keep``, ``mumps-ooc``): built now if it is not yet."""
-    from cupflow import plugin
-
+    name = f"{plugin.NAME} plugin (solvers mumps-keep, mumps-ooc)"
     try:
         folder = plugin.ensure()
     except InstallError as err:
-        return Check(f"{plugin.NAME} plugin (solvers mumps-keep, mumps-ooc)", False, str(err), plugin.APT_FIX)
-    return Check(f"{plugin.NAME} plugin (solvers mumps-keep, mumps-ooc)", True, str(folder / f"{plugin.NAME}.so"))
+        return Check(name, False, str(err), plugin.APT_FIX)
+    return Check(name, True, str(folder / f"{plugin.NAME}.so"))

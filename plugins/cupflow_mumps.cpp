@@ -212,12 +212,13 @@ class CupflowMumps : public VirtualSolver< int, double > {
            << " MB (INFOG(22)), factor entries " << inst->id.infog[28] << endl;
   }
 
+  void poison(double *x, int N) {
+    for (long k = 0; k < long(N) * A.n; ++k) x[k] = nan("");
+  }
+
   void dosolver(double *x, double *b, int N, int trans) {
     DMUMPS_STRUC_C &id = inst->id;
-    if (failed) {
-      for (long k = 0; k < long(N) * A.n; ++k) x[k] = nan("");
-      return;
-    }
+    if (failed) return poison(x, N);
     inst->icntl(9) = trans == 0;
     id.nrhs = N;
     id.lrhs = id.n;
@@ -225,8 +226,7 @@ class CupflowMumps : public VirtualSolver< int, double > {
     id.rhs = x;
     id.job = kJobSolve;
     dmumps_c(&id);
-    if (!ok("solve"))
-      for (long k = 0; k < long(N) * A.n; ++k) x[k] = nan("");
+    if (!ok("solve")) poison(x, N);
   }
 
   void UpdateState( ) {

@@ -7,7 +7,6 @@ that are singular by construction.
 
 from __future__ import annotations
 
-import subprocess
 from pathlib import Path
 
 import pytest
@@ -19,7 +18,7 @@ from cupflow.hyperelastic import solve_hyperelastic_mesh
 from cupflow.mesh import build_cup_mesh, build_sphere_octant_mesh
 from cupflow.render import ints
 from cupflow.result import SCREENING, Fidelity
-from cupflow.solve import solve_mesh
+from cupflow.solve import run_freefem, solve_mesh
 
 
 @pytest.fixture(scope="module")
@@ -28,18 +27,11 @@ def ff() -> tools.FreeFem:
     return tools.freefem()
 
 
-def _run(ff: tools.FreeFem, folder: Path, body: str) -> subprocess.CompletedProcess[str]:
-    """Run a FreeFEM script that loads the plugin; stdout and stderr together."""
+def _run(ff: tools.FreeFem, folder: Path, body: str) -> tuple[int, str]:
+    """Run a FreeFEM script that loads the plugin, as cupflow runs its own: (exit code, log)."""
     (folder / "t.edp").write_text(f'load "msh3"\nload "{plugin.NAME}"\n' + body)
-    return subprocess.run(
-        [ff.binary, "-nw", "-v", "0", "t.edp"],
-        cwd=folder,
-        env=ff.env(),
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    run = run_freefem(folder, "t.edp", timeout=120, ff=ff)
+    return run.returncode, run.log_path.read_text()
 
 
 # A P1 Laplacian on a cube with Dirichlet walls: SPD, its solution positive inside.
@@ -79,12 +71,12 @@ for (int k = 1; k <= 2; k++) {
 }
 """
     )
-    run = _run(ff, tmp_path, body)
-    assert run.returncode == 0, run.stdout + run.stderr
-    diffs = [float(line.split()[2]) for line in run.stdout.splitlines() if line.startswith("cupflow-diff")]
+    code, out = _run(ff, tmp_path, body)
+    assert code == 0, out
+    diffs = [float(line.split()[2]) for line in out.splitlines() if line.startswith("cupflow-diff")]
     assert len(diffs) == 2 and max(diffs) < 1e-12
     # the second matrix has the first's pattern: its analysis is reused, the first's was not
-    assert run.stdout.count("analysis reused") == 1
+    assert out.count("analysis reused") == 1
     assert not list(tmp_path.glob("cupflow_ooc_*"))  # the out-of-core files are gone at the end
 
 
@@ -104,18 +96,18 @@ real[int] x = A^-1 * b;
 if (x[0] != x[0]) exit(3);  // NaN: the failure reached the script
 cout << "cupflow-solved " << x.linfty << endl;
 """
-    run = _run(ff, tmp_path, body)
-    assert run.returncode == 3, run.stdout
-    assert "cupflow-solved" not in run.stdout
-    assert "cupflow_mumps: factorisation failed" in run.stdout
+    code, out = _run(ff, tmp_path, body)
+    assert code == 3, out
+    assert "cupflow-solved" not in out
+    assert "cupflow_mumps: factorisation failed" in out
 
 
 @pytest.mark.parametrize("bad", ["[1, 2, 3]", "[61, 1]"])
 def test_plugin_refuses_bad_parameters(ff: tools.FreeFem, tmp_path: Path, bad: str) -> None:
     body = _LAPLACE + f'matrix A = va(Vh, Vh);\nint[int] lp = {bad};\nset(A, solver = "CUPFLOWMUMPS", lparams = lp);\n'
-    run = _run(ff, tmp_path, body)
-    assert run.returncode != 0
-    assert "cupflow_mumps:" in run.stdout + run.stderr
+    code, out = _run(ff, tmp_path, body)
+    assert code != 0
+    assert "cupflow_mumps:" in out
 
 
 def test_ints_filter_refuses_what_is_not_an_integer() -> None:
