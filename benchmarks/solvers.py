@@ -1,10 +1,14 @@
-"""One design's solve with each sparse solver on one mesh: time, factorisations, peak memory, F.
+"""One design's solve with each sparse solver (and hyperelastic assembly) on one mesh: time,
+factorisations, peak memory, F.
 
     PYTHONPATH=. python benchmarks/solvers.py [--preset design1] [--fidelity hyperelastic]
         [--sizes 2:1:0.5] [--solvers mumps,mumps-keep,mumps-ooc]
+        [--assemblies compiled,interpreted]
 
 The mesh is built once and every solver solves it, so the rows differ only
-in the solver.  ``max |dF/F|`` is against the first solver's F.  Figures go to
+in the solver (and the assembly: ``compiled`` is cupflow's plugin
+cupflow_yeoh, ``interpreted`` the FreeFEM varfs over quadrature-point
+fields).  ``max |dF/F|`` is against the first row's F.  Figures go to
 docs/performance.md.
 """
 
@@ -18,7 +22,7 @@ import time
 from pathlib import Path
 
 from cupflow import PRESETS
-from cupflow.hyperelastic import solve_hyperelastic_mesh
+from cupflow.hyperelastic import ASSEMBLIES, NewtonOptions, solve_hyperelastic_mesh
 from cupflow.mesh import build_cup_mesh
 from cupflow.result import SOLVERS, Fidelity
 from cupflow.solve import solve_mesh
@@ -31,11 +35,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", default="2:1:0.5", metavar="MESH:CHANNEL:EDGE", help="the graded mesh, mm")
     ap.add_argument("--solvers", default="mumps,mumps-keep,mumps-ooc")
     ap.add_argument("--loads", default="2,9,16")
+    ap.add_argument("--assemblies", default="compiled", help="hyperelastic assemblies, comma-separated")
     args = ap.parse_args(argv)
     solvers = args.solvers.split(",")
     for s in solvers:
         if s not in SOLVERS:
             ap.error(f"solver {s!r} is unknown; pick from {', '.join(SOLVERS)}")
+    assemblies = args.assemblies.split(",")
+    for a in assemblies:
+        if a not in ASSEMBLIES:
+            ap.error(f"assembly {a!r} is unknown; pick from {', '.join(ASSEMBLIES)}")
+    if args.fidelity == "linear":
+        assemblies = assemblies[:1]
     h, hc, he = (float(v) for v in args.sizes.split(":"))
     loads = [float(v) for v in args.loads.split(",")]
     design = PRESETS[args.preset]
@@ -44,11 +55,19 @@ def main(argv: list[str] | None = None) -> int:
         info = build_cup_mesh(design, mesh, h=h, h_channel=hc, h_edge=he)
         print(f"{args.preset}, {args.fidelity}, mesh {args.sizes} mm: {info.nodes} nodes, {info.tetrahedra} tetrahedra")
         ref: list[float] | None = None
-        for s in solvers:
+        for s, asm in ((s, a) for s in solvers for a in assemblies):
             fid = Fidelity(name=args.fidelity, mesh_size=h, channel_size=hc, edge_size=he, solver=s)
             t0 = time.perf_counter()
             if args.fidelity == "hyperelastic":
-                rep = solve_hyperelastic_mesh(mesh, loads, design.V0, design.A, workdir=Path(tmp) / s, fidelity=fid)
+                rep = solve_hyperelastic_mesh(
+                    mesh,
+                    loads,
+                    design.V0,
+                    design.A,
+                    workdir=Path(tmp) / f"{s}-{asm}",
+                    fidelity=fid,
+                    options=NewtonOptions(assembly=asm),
+                )
             else:
                 rep = solve_mesh(mesh, loads, V0=design.V0, area=design.A, fidelity=fid, workdir=Path(tmp) / s)
             wall = time.perf_counter() - t0
@@ -58,8 +77,10 @@ def main(argv: list[str] | None = None) -> int:
             t = rep.timings
             factor = t.get("factor_s", float("nan"))
             extra = f", {t['tangents']:.0f} tangents, {t['broyden_steps']:.0f} Broyden steps" if "tangents" in t else ""
+            label = s if args.fidelity == "linear" else f"{s} {asm}"
+            asm_s = f"assembly {t['assembly_s'] + t.get('qfields_s', 0.0):6.1f} s  " if "assembly_s" in t else ""
             print(
-                f"  {s:11s} {rep.mesh.get('unknowns', 0):>8} unknowns  wall {wall:7.1f} s  "
+                f"  {label:23s} {rep.mesh.get('unknowns', 0):>8} unknowns  wall {wall:7.1f} s  {asm_s}"
                 f"factor+solves {factor:6.1f} s  peak {(rep.peak_memory_MB or 0) / 1024:5.2f} GB{extra}  "
                 f"F = {', '.join(f'{v:.6f}' for v in F)} N  max |dF/F| {dev:.1e}",
                 flush=True,

@@ -125,6 +125,10 @@ class NewtonOptions:
     # symmetric storage and factorisation: exact when every loaded surface is closed (or closed by
     # fixed walls and symmetry planes), as in the cup and the sphere; None: yes unless gas == "none"
     symmetric: bool | None = None
+    # how the volume terms (stress, tangent, pressure) are assembled: "compiled" by cupflow's
+    # plugin cupflow_yeoh, "interpreted" by FreeFEM varfs over quadrature-point fields.  The same
+    # numbers to rounding (tests/test_yeoh_plugin.py); compiled is faster and needs less memory.
+    assembly: str = "compiled"
 
     def check(self) -> None:
         for name in (
@@ -169,9 +173,14 @@ class NewtonOptions:
             raise RenderError("Newton options symmetric, predictor and broyden_across_loads must be True or False.")
         if self.grow < 1.0:
             raise RenderError("Newton option grow must be >= 1.")
+        if self.assembly not in ASSEMBLIES:
+            raise RenderError(
+                f"Newton option assembly = {self.assembly!r} is unknown; pick one of {', '.join(ASSEMBLIES)}."
+            )
 
 
 GAS_MODES = ("boyle", "load", "none")
+ASSEMBLIES = ("compiled", "interpreted")
 
 
 # Index tables the template spells out -----------------------------------------------
@@ -283,7 +292,7 @@ def hyperelastic_context(
             raise RenderError(f"probe {pr!r} must be a point (x, y, z).")
         probes_l.append([float(render.num(c)) for c in pr])
     eps_l = [_positive("fd_eps", e) for e in fd_eps]
-    plugin, _sym = render.SOLVER_PLUGINS[solver]
+    plugin, solver_sym = render.SOLVER_PLUGINS[solver]
     o = asdict(options)
     ctx: dict[str, Any] = {
         "mesh_file": render.fname(mesh_file, quote=False),
@@ -311,7 +320,10 @@ def hyperelastic_context(
         "fd_scale": _positive("fd_scale", fd_scale),
         "write_vtu": bool(write_vtu),
         **o,
-        "sym": (gas != "none") if options.symmetric is None else options.symmetric,
+        "compiled": options.assembly == "compiled",
+        # symmetric storage only where the solver takes it: UMFPACK64 given a half matrix
+        # returned wrong solutions (every load step inverted an element)
+        "sym": solver_sym and ((gas != "none") if options.symmetric is None else options.symmetric),
         **_tables(),
         **render.substrate_context(slab_factor),
     }
@@ -558,7 +570,10 @@ def solve_hyperelastic_mesh(
         write_vtu=keep_vtu,
     )
     report = SolveReport(results=[])
-    plugin.ensure_for(fidelity.solver)
+    if options.assembly == "compiled":
+        plugin.ensure()
+    else:
+        plugin.ensure_for(fidelity.solver)
     ff = tools.freefem()
     report.freefem_version = ff.version
     with _Workdir(workdir) as wd:

@@ -1,6 +1,6 @@
-"""cupflow's own FreeFEM plugin, ``cupflow_mumps`` (``plugins/cupflow_mumps.cpp``).
+"""cupflow's own FreeFEM plugins (``plugins/*.cpp``), compiled with ``ff-c++``.
 
-FreeFEM's ``MUMPS_seq`` fixes MUMPS's controls.  ``cupflow_mumps`` is a
+``cupflow_mumps``: FreeFEM's ``MUMPS_seq`` fixes MUMPS's controls; this is a
 small sequential MUMPS interface that takes them from the script
 (``lparams``/``dparams`` pairs) and keeps the analysis between matrices of one
 sparsity pattern.  cupflow uses it for analysis reuse in the hyperelastic
@@ -8,11 +8,16 @@ Newton loop (solver ``mumps-keep``) and for out-of-core factors (``mumps-ooc``:
 the factors go to disk in the work folder, so a worker's resident memory
 stays about half the in-core peak).
 
-The plugin is compiled once per source and FreeFEM version with ``ff-c++``
-(``libfreefem++-dev``) against Debian's sequential MUMPS
-(``libmumps-seq-dev``), into ``$CUPFLOW_PLUGIN_DIR`` or
-``~/.cache/cupflow/plugins/<hash>/``.  Concurrent workers build it under a
-file lock; the finished ``.so`` appears by an atomic rename.
+``cupflow_yeoh``: the volume terms of the hyperelastic Newton loop (the Yeoh
+stress, its tangent, the P2/P1 pressure terms) assembled in C++ instead of by
+an interpreted varf over quadrature-point fields (the hyperelastic default,
+``NewtonOptions.assembly = "compiled"``).
+
+The plugins are compiled once per set of sources and FreeFEM version with
+``ff-c++`` (``libfreefem++-dev``), ``cupflow_mumps`` against Debian's
+sequential MUMPS (``libmumps-seq-dev``), into ``$CUPFLOW_PLUGIN_DIR`` or
+``~/.cache/cupflow/plugins/<hash>/``.  Concurrent workers build them under a
+file lock; each finished ``.so`` appears by an atomic rename.
 """
 
 from __future__ import annotations
@@ -28,8 +33,12 @@ from pathlib import Path
 from cupflow.errors import InstallError
 from cupflow.render import SOLVER_PLUGINS
 
-#: The plugin's name, as ``load "cupflow_mumps"`` names it.
+#: The MUMPS plugin's name, as ``load "cupflow_mumps"`` names it.
 NAME = "cupflow_mumps"
+#: The compiled Yeoh assembly's plugin.
+YEOH = "cupflow_yeoh"
+#: Every plugin cupflow builds, in build order.
+NAMES = (NAME, YEOH)
 
 #: What the build needs on Debian/Ubuntu.
 APT_FIX = "apt-get install -y libfreefem++-dev libmumps-seq-dev"
@@ -41,14 +50,14 @@ MUMPS_INCLUDE = "/usr/include/mumps_seq"
 _BUILD_TIMEOUT_S = 600
 
 
-def source() -> Path:
-    """The plugin's C++ source: shipped inside the package, or the checkout's ``plugins/``."""
+def source(name: str = NAME) -> Path:
+    """A plugin's C++ source: shipped inside the package, or the checkout's ``plugins/``."""
     here = Path(__file__).resolve().parent
     for folder in (here / "plugins", here.parent / "plugins"):
-        path = folder / f"{NAME}.cpp"
+        path = folder / f"{name}.cpp"
         if path.is_file():
             return path
-    raise InstallError(f"the plugin source {NAME}.cpp is missing from the cupflow package ({here}).")
+    raise InstallError(f"the plugin source {name}.cpp is missing from the cupflow package ({here}).")
 
 
 def _ffcpp() -> str:
@@ -58,11 +67,23 @@ def _ffcpp() -> str:
     return found
 
 
-def _key(src: Path, ffcpp: str) -> str:
-    """Hash of the source and the compiler's FreeFEM build: a new one of either gets a new folder."""
-    h = hashlib.sha256(src.read_bytes())
-    h.update(Path(ffcpp).resolve().read_bytes())
-    return h.hexdigest()[:12]
+_KEYS: dict[tuple[str, ...], str] = {}
+
+
+def _key(ffcpp: str) -> str:
+    """Hash of the sources and the compiler's FreeFEM build: a new one of either gets a new
+    folder.  Computed once per process and set of files (every solve asks for it)."""
+    files = tuple(str(p) for p in (*(source(n) for n in NAMES), Path(ffcpp).resolve()))
+    if files not in _KEYS:
+        h = hashlib.sha256()
+        for f in files:
+            h.update(Path(f).read_bytes())
+        _KEYS[files] = h.hexdigest()[:12]
+    return _KEYS[files]
+
+
+def _complete(folder: Path) -> bool:
+    return all((folder / f"{n}.so").is_file() for n in NAMES)
 
 
 def build_dir() -> Path:
@@ -71,9 +92,9 @@ def build_dir() -> Path:
     env = os.environ.get("CUPFLOW_PLUGIN_DIR")
     if env:
         return Path(env)
-    key = _key(source(), _ffcpp())
+    key = _key(_ffcpp())
     cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "cupflow" / "plugins" / key
-    if (cache / f"{NAME}.so").is_file():
+    if _complete(cache):
         return cache
     try:
         cache.mkdir(parents=True, exist_ok=True)
@@ -85,45 +106,51 @@ def build_dir() -> Path:
 
 
 def built() -> Path | None:
-    """The built plugin's folder if ``cupflow_mumps.so`` is there, else None (no build)."""
+    """The plugins' folder if every one of them is built there, else None (no build)."""
     try:
         folder = build_dir()
     except InstallError:
         return None
-    return folder if (folder / f"{NAME}.so").is_file() else None
+    return folder if _complete(folder) else None
 
 
 def ensure() -> Path:
-    """The folder holding ``cupflow_mumps.so``, compiling it first if needed.
+    """The folder holding every plugin (``cupflow_mumps.so``, ``cupflow_yeoh.so``), compiling
+    the missing ones first.
 
     Raises InstallError naming what is missing (ff-c++, MUMPS's headers) or
     the compiler's last lines.
     """
     folder = build_dir()
-    so = folder / f"{NAME}.so"
-    if so.is_file():
+    if _complete(folder):
         return folder
     ffcpp = _ffcpp()
     if not Path("/usr/include/dmumps_c.h").is_file() or not Path(MUMPS_INCLUDE).is_dir():
         raise InstallError(f"sequential MUMPS's headers (dmumps_c.h, {MUMPS_INCLUDE}) are missing; {APT_FIX}.")
     folder.mkdir(parents=True, exist_ok=True)
     with open(folder / ".lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # another worker may be building it
-        if so.is_file():
-            return folder
-        with tempfile.TemporaryDirectory(dir=folder) as tmp:
-            shutil.copy2(source(), Path(tmp) / f"{NAME}.cpp")
-            cmd = [ffcpp, f"{NAME}.cpp", f"-I{MUMPS_INCLUDE}", *MUMPS_LIBS]
-            try:
-                run = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=_BUILD_TIMEOUT_S)
-            except (OSError, subprocess.TimeoutExpired) as err:
-                raise InstallError(f"building the {NAME} plugin failed: {err}") from err
-            out = Path(tmp) / f"{NAME}.so"
-            if run.returncode != 0 or not out.is_file():
-                tail = "\n".join((run.stdout + run.stderr).strip().splitlines()[-15:])
-                raise InstallError(f"building the {NAME} plugin failed (ff-c++ exit {run.returncode}):\n{tail}")
-            os.replace(out, so)
+        fcntl.flock(lock, fcntl.LOCK_EX)  # another worker may be building them
+        for name in NAMES:
+            if not (folder / f"{name}.so").is_file():
+                _build(name, ffcpp, folder)
     return folder
+
+
+def _build(name: str, ffcpp: str, folder: Path) -> None:
+    so = folder / f"{name}.so"
+    with tempfile.TemporaryDirectory(dir=folder) as tmp:
+        shutil.copy2(source(name), Path(tmp) / f"{name}.cpp")
+        extra = [f"-I{MUMPS_INCLUDE}", *MUMPS_LIBS] if name == NAME else []
+        cmd = [ffcpp, f"{name}.cpp", *extra]
+        try:
+            run = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=_BUILD_TIMEOUT_S)
+        except (OSError, subprocess.TimeoutExpired) as err:
+            raise InstallError(f"building the {name} plugin failed: {err}") from err
+        out = Path(tmp) / f"{name}.so"
+        if run.returncode != 0 or not out.is_file():
+            tail = "\n".join((run.stdout + run.stderr).strip().splitlines()[-15:])
+            raise InstallError(f"building the {name} plugin failed (ff-c++ exit {run.returncode}):\n{tail}")
+        os.replace(out, so)
 
 
 def ensure_for(solver: str) -> None:

@@ -129,9 +129,12 @@ def run_freefem(
 ) -> Run:
     """``FreeFem++ -nw -v 0 script`` in ``workdir`` (its cwd), output to ``freefem.log``.
 
-    The child's own peak resident memory comes from ``os.wait4`` (not the
-    cumulative ``RUSAGE_CHILDREN``).  On timeout the child's process group is
-    killed.
+    The child's own peak resident memory is its ``VmHWM`` (``/proc/<pid>/status``),
+    read while it runs: ``ru_maxrss`` from ``os.wait4`` also counts the memory
+    the child had before ``exec``, a copy of this (Python) process, which hid
+    the peak of every solve smaller than its parent.  ``ru_maxrss`` is the
+    fallback where ``/proc`` is missing.  On timeout the child's process group
+    is killed.
     """
     ff = ff or tools.freefem()
     wd = Path(workdir)
@@ -152,7 +155,10 @@ def run_freefem(
         except OSError as err:
             raise SolveError(f"could not start {ff.binary}: {err}") from err
         timed_out = False
+        hwm_kb = 0
+        name = Path(ff.binary).name[:15]  # the kernel's comm field: 15 characters
         while True:
+            hwm_kb = max(hwm_kb, _vm_hwm_kb(proc.pid, name))
             pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
             if pid == proc.pid:
                 break
@@ -170,10 +176,23 @@ def run_freefem(
     return Run(
         returncode=code,
         seconds=time.perf_counter() - t0,
-        peak_memory_MB=usage.ru_maxrss / 1024.0 if usage.ru_maxrss else None,
+        peak_memory_MB=(hwm_kb or usage.ru_maxrss) / 1024.0 if (hwm_kb or usage.ru_maxrss) else None,
         log_path=log_path,
         timed_out=timed_out,
     )
+
+
+def _vm_hwm_kb(pid: int, name: str) -> int:
+    """A running process's peak resident memory (kB) once it runs ``name``; 0 when unknown
+    (not yet exec'd, gone, or no ``/proc``)."""
+    try:
+        text = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return 0
+    fields = dict(line.split(":", 1) for line in text.splitlines() if ":" in line)
+    if fields.get("Name", "").strip() != name or "VmHWM" not in fields:
+        return 0
+    return int(fields["VmHWM"].split()[0])
 
 
 def log_tail(path: str | os.PathLike[str], lines: int = LOG_TAIL_LINES) -> str:

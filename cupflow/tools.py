@@ -294,10 +294,11 @@ def doctor() -> list[Check]:
 
 
 def _own_plugin() -> Check:
-    """cupflow's MUMPS plugin (solvers ``mumps-keep``, ``mumps-ooc``): built now if it is not yet."""
-    name = f"{plugin.NAME} plugin (solvers mumps-keep, mumps-ooc)"
+    """cupflow's plugins (solvers ``mumps-keep``, ``mumps-ooc``; the compiled Yeoh assembly):
+    built now if they are not yet."""
+    name = f"cupflow's plugins ({', '.join(plugin.NAMES)})"
     try:
         folder = plugin.ensure()
     except InstallError as err:
         return Check(name, False, str(err), plugin.APT_FIX)
-    return Check(name, True, str(folder / f"{plugin.NAME}.so"))
+    return Check(name, True, str(folder))

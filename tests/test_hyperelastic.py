@@ -438,7 +438,11 @@ def test_render_refuses_bad_loads() -> None:
     with pytest.raises(RenderError):
         render_hyperelastic(loads=[2.0], V0=490.0, options=NewtonOptions(dp_min=0.0))
     script = render_hyperelastic(loads=[2.0, 9.0, 16.0], V0=490.87385)
-    assert 'load "Element_QF"' in script and "16.0" in script
+    assert 'load "cupflow_yeoh"' in script and "16.0" in script
+    interpreted = render_hyperelastic(loads=[2.0], V0=490.87385, options=NewtonOptions(assembly="interpreted"))
+    assert 'load "Element_QF"' in interpreted and "cupflow_yeoh" not in interpreted
+    with pytest.raises(RenderError, match="assembly"):
+        render_hyperelastic(loads=[2.0], V0=490.0, options=NewtonOptions(assembly="fast; exec"))
 
 
 def test_failed_records_carry_no_numbers(tmp_path: Path) -> None:

@@ -250,3 +250,21 @@ def test_screening_fidelity_is_physical_on_design1(tmp_path):
         assert r.extras["b_mm3_per_kPa"] > 0
     low, high = report.results
     assert low.F_N * high.F_N > 0 and abs(high.F_N) > abs(low.F_N)  # more input pressure, more force
+
+
+def test_peak_memory_is_freefem_s_own(tmp_path):
+    """A solve's peak memory is FreeFEM's, not the copy of a large parent it was forked from
+    (``ru_maxrss`` counts the memory before ``exec``), and it grows with what the script holds."""
+    from cupflow.solve import run_freefem
+
+    ballast = bytearray(600 * 1024 * 1024)  # this process holds 600 MB while FreeFEM runs
+    ballast[::4096] = b"x" * len(ballast[::4096])  # touched: resident
+    peaks = []
+    for n in (1, 40_000_000):  # a tiny script, then one holding 320 MB in one array
+        (tmp_path / "t.edp").write_text(f"real[int] a({n});\na = 1.;\ncout << a.sum << endl;\n")
+        run = run_freefem(tmp_path, "t.edp", timeout=60)
+        assert run.returncode == 0
+        peaks.append(run.peak_memory_MB)
+    del ballast
+    assert peaks[0] < 200
+    assert peaks[1] - peaks[0] == pytest.approx(320, rel=0.1)

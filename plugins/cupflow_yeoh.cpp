@@ -1,0 +1,745 @@
+// cupflow_yeoh: the hyperelastic Newton loop's volume and wall terms, compiled.
+//
+// The interpreted template forms F, the Yeoh stress and its 45-component
+// tangent at every quadrature point as FreeFEM arrays and lets varfs with 81
+// coefficient fields (and the follower pressures' face integrals) assemble
+// them.  This plugin does the same sums in C++, element by element and face by
+// face, on the same P2 (or P2/P1) unknowns and the same rules (FreeFEM's qfV2,
+// 4 points, in the volume; qf5pT, 7 points, on the walls), so it gives the
+// template's numbers to rounding and needs none of the quadrature-point fields:
+//
+//   load "cupflow_yeoh"
+//   yeohSetup(Th, el, xyz, wmap, pel, scale, mat);  // once per mesh
+//   yeohWalls(Th, [channelLabel, chamberLabel]);    // the loaded walls
+//   real minJ = yeohMinJ(u[]);                      // smallest det F at the quadrature points
+//   yeohResidual(u[], R, [pin, dPc]);               // R += int P : grad v (+ int q (J - 1 - p/kappa))
+//                                                   //      + pin int_channel m.v + dPc int_chamber m.v
+//   yeohTangent(u[], K, [pin, dPc]);                // K += their tangent, in place
+//   yeohChamber(u[], b, c);                         // Boyle's column and row (chamber walls)
+//   real V = yeohVolume(u[], which);                // -int (z + u3) m3, channel (0) or chamber (1)
+//   yeohState(u[], out);                            // F and P at element 0, point 0 (18 values)
+//
+// Setup data, built by the template: el holds each tetrahedron's 10 P2 degrees
+// of freedom (fespace P2, Vs(k, i)); xyz their nodes' coordinates (x block,
+// y block, z block); wmap the unknowns' numbers (component c of P2 dof d is
+// unknown wmap[c * nP2 + d]); pel the pressure unknowns at the element's 4
+// vertices (P2/P1; empty for P2); scale the moduli's factor per element; mat
+// [C1, C2, C3, kappa, number of unknowns].  Which local dof is which node is
+// found from the coordinates and checked against the mesh's vertices.
+//
+// Mechanics (MODEL.md section 4, the template's header): F = I + grad u,
+// J = det F, c = cof F, t = c / J, I1 = F : F, a = J^(-2/3), d = a I1 - 3,
+// W' = s (C1 + 2 C2 d + 3 C3 d^2), W'' = s (2 C2 + 6 C3 d), G = a (2 F - 2/3 I1 t),
+// P = W' G + pv c with pv = kappa s (J - 1) (P2) or the P1 pressure (P2/P1), and
+//   A_iJkL = W'' G_iJ G_kL + W' a [2 d_ik d_JL - 4/3 (F_iJ t_kL + t_iJ F_kL)
+//            + 4/9 I1 t_iJ t_kL + 2/3 I1 t_iL t_kJ] + pv (c_iJ c_kL - c_iL c_kJ) / J
+//            (+ kappa s c_iJ c_kL for P2).
+//
+// The matrix passed to yeohTangent holds the Dirichlet terms (a varf on the
+// same unknowns, symmetric storage or not); the element and wall terms are
+// added to it on a pattern built once, and the matrix keeps its storage kind
+// (the lower triangle when symmetric, as FreeFEM's varfs store it).  Wrong
+// sizes or a mesh that does not match the data stop the script (exit 1).
+
+//ff-c++-LIBRARY-dep:
+//ff-c++-cpp-dep:
+
+#include <algorithm>
+#include <cmath>
+#include <cstdlib>
+#include <iostream>
+#include <vector>
+using namespace std;
+
+#include "ff++.hpp"
+#include "AFunction_ext.hpp"
+
+namespace {
+
+const int kNodes = 10;    // P2 tetrahedron: 4 vertices, 6 edges
+const int kEdge[6][2] = {{0, 1}, {0, 2}, {0, 3}, {1, 2}, {1, 3}, {2, 3}};
+// FreeFEM's QuadratureFormular_Tet_2: point q has barycentric coordinate qa at vertex (q + 1) % 4
+const double kQa = 0.58541019662496845446137605030968, kQb = 0.138196601125010515179541316563436;
+
+void refuse(const char *why) {
+  cout << "cupflow_yeoh: " << why << endl;
+  cerr << "cupflow_yeoh: " << why << endl;
+  exit(1);
+}
+
+struct Model {
+  bool ready = false, mixed = false;
+  bool blocked = false;        // every node's three components are consecutive unknowns
+  long nt = 0, nU = 0;
+  int nd = 30;                 // element unknowns: 30 (P2) or 34 (P2/P1)
+  vector< int > dof;           // nt * nd unknowns: node n component c at 3 n + c, pressures at 30 + a
+  vector< double > grad;       // nt * 12: grad lambda_a, a = 0..3
+  vector< double > vol, scale;
+  vector< double > zv;          // nt * 4: the vertices' z (the chamber volume's z-form)
+  double C1 = 0, C2 = 0, C3 = 0, kappa = 1;
+  // the loaded walls: boundary triangles of the channel (0) and chamber (1) labels
+  struct Face {
+    int k, which;
+    double lam[7][4];    // the face rule's points in the element's barycentric coordinates
+    double N[3], area;   // outward unit normal (reference configuration), area
+  };
+  vector< Face > faces;
+  bool walls = false;
+  // the volume pattern (rows' sorted columns; lower triangle when half)
+  int patternHalf = -1;
+  vector< int > rowp, cols;
+};
+Model model;
+
+// The state at one quadrature point: F, stress P, and (with tangent) A.
+struct Point {
+  double F[3][3], c[3][3], t[3][3], G[3][3], P[3][3];
+  double J, I1, a, w1, w2, pv;
+};
+
+inline double det3(const double m[3][3]) {
+  return m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0]) +
+         m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
+}
+
+// P2 shape function gradients (10 x 3) of element k at barycentric coordinates lam.
+void shapeAt(long k, const double lam[4], double g[kNodes][3]) {
+  const double *gl = &model.grad[12 * k];
+  for (int a = 0; a < 4; ++a)
+    for (int d = 0; d < 3; ++d) g[a][d] = (4. * lam[a] - 1.) * gl[3 * a + d];
+  for (int e = 0; e < 6; ++e) {
+    int a = kEdge[e][0], b = kEdge[e][1];
+    for (int d = 0; d < 3; ++d) g[4 + e][d] = 4. * (lam[a] * gl[3 * b + d] + lam[b] * gl[3 * a + d]);
+  }
+}
+
+// P2 shape function values at barycentric coordinates lam.
+void valuesAt(const double lam[4], double phi[kNodes]) {
+  for (int a = 0; a < 4; ++a) phi[a] = lam[a] * (2. * lam[a] - 1.);
+  for (int e = 0; e < 6; ++e) phi[4 + e] = 4. * lam[kEdge[e][0]] * lam[kEdge[e][1]];
+}
+
+// Shape function gradients and barycentric values at quadrature point q of element k.
+void shape(long k, int q, double g[kNodes][3], double lam[4]) {
+  for (int a = 0; a < 4; ++a) lam[a] = kQb;
+  lam[(q + 1) % 4] = kQa;
+  shapeAt(k, lam, g);
+}
+
+// Kinematics and stress at a point from the element's unknowns ue (nd values).
+void state(long k, const double *ue, const double g[kNodes][3], const double lam[4], Point &p) {
+  for (int i = 0; i < 3; ++i)
+    for (int J = 0; J < 3; ++J) {
+      double s = (i == J);
+      for (int n = 0; n < kNodes; ++n) s += ue[3 * n + i] * g[n][J];
+      p.F[i][J] = s;
+    }
+  const double(*F)[3] = p.F;
+  p.c[0][0] = F[1][1] * F[2][2] - F[1][2] * F[2][1];
+  p.c[0][1] = F[1][2] * F[2][0] - F[1][0] * F[2][2];
+  p.c[0][2] = F[1][0] * F[2][1] - F[1][1] * F[2][0];
+  p.c[1][0] = F[0][2] * F[2][1] - F[0][1] * F[2][2];
+  p.c[1][1] = F[0][0] * F[2][2] - F[0][2] * F[2][0];
+  p.c[1][2] = F[0][1] * F[2][0] - F[0][0] * F[2][1];
+  p.c[2][0] = F[0][1] * F[1][2] - F[0][2] * F[1][1];
+  p.c[2][1] = F[0][2] * F[1][0] - F[0][0] * F[1][2];
+  p.c[2][2] = F[0][0] * F[1][1] - F[0][1] * F[1][0];
+  p.J = F[0][0] * p.c[0][0] + F[0][1] * p.c[0][1] + F[0][2] * p.c[0][2];
+  p.I1 = 0;
+  for (int i = 0; i < 3; ++i)
+    for (int J = 0; J < 3; ++J) {
+      p.t[i][J] = p.c[i][J] / p.J;
+      p.I1 += F[i][J] * F[i][J];
+    }
+  const double s = model.scale[k];
+  p.a = pow(p.J, -2. / 3.);
+  const double d = p.a * p.I1 - 3.;
+  p.w1 = s * (model.C1 + 2. * model.C2 * d + 3. * model.C3 * d * d);
+  p.w2 = s * (2. * model.C2 + 6. * model.C3 * d);
+  if (model.mixed) {
+    p.pv = 0;
+    for (int a = 0; a < 4; ++a) p.pv += ue[30 + a] * lam[a];
+  } else {
+    p.pv = model.kappa * s * (p.J - 1.);
+  }
+  for (int i = 0; i < 3; ++i)
+    for (int J = 0; J < 3; ++J) {
+      p.G[i][J] = p.a * (2. * F[i][J] - 2. / 3. * p.I1 * p.t[i][J]);
+      p.P[i][J] = p.w1 * p.G[i][J] + p.pv * p.c[i][J];
+    }
+}
+
+// A_iJkL at a point, as A[3 i + J][3 k + L].
+void tangentAt(long k, const Point &p, double A[9][9]) {
+  const double wa = p.w1 * p.a, ipv = p.pv / p.J;
+  const double cF = -4. / 3. * wa, ctt = 4. / 9. * wa * p.I1, ctx = 2. / 3. * wa * p.I1;
+  const double cc = ipv + (model.mixed ? 0. : model.kappa * model.scale[k]);
+  for (int i = 0; i < 3; ++i)
+    for (int J = 0; J < 3; ++J)
+      for (int kk = 0; kk < 3; ++kk)
+        for (int L = 0; L < 3; ++L) {
+          double v = p.w2 * p.G[i][J] * p.G[kk][L] + cF * (p.F[i][J] * p.t[kk][L] + p.t[i][J] * p.F[kk][L]) +
+                     ctt * p.t[i][J] * p.t[kk][L] + ctx * p.t[i][L] * p.t[kk][J] + cc * p.c[i][J] * p.c[kk][L] -
+                     ipv * p.c[i][L] * p.c[kk][J];
+          if (i == kk && J == L) v += 2. * wa;
+          A[3 * i + J][3 * kk + L] = v;
+        }
+}
+
+inline double zVertex(long k, int a) { return model.zv[4 * k + a]; }
+
+void gather(long k, const KN< double > &u, double *ue) {
+  const int *dk = &model.dof[model.nd * k];
+  for (int m = 0; m < model.nd; ++m) ue[m] = u[dk[m]];
+}
+
+void needReady(const KN< double > &u) {
+  if (!model.ready) refuse("yeohSetup must come first.");
+  if (u.N( ) != model.nU) refuse("the unknowns' array does not have the setup's size.");
+}
+
+// ---- setup ---------------------------------------------------------------------------
+double yeohSetup(const Mesh3 *const &pTh, KN< long > *const &el, KN< double > *const &xyz, KN< double > *const &wmap,
+                 KN< long > *const &pel, KN< double > *const &scale, KN< double > *const &mat) {
+  const Mesh3 &Th = *pTh;
+  const long nt = Th.nt;
+  if (el->N( ) != kNodes * nt) refuse("el must hold 10 P2 dofs per tetrahedron.");
+  if (xyz->N( ) % 3) refuse("xyz must hold 3 coordinates per P2 dof.");
+  const long nP2 = xyz->N( ) / 3;
+  if (wmap->N( ) != 3 * nP2) refuse("wmap must hold 3 unknowns per P2 dof.");
+  if (scale->N( ) != nt) refuse("scale must hold one value per tetrahedron.");
+  if (mat->N( ) != 5) refuse("mat must be [C1, C2, C3, kappa, unknowns].");
+  const bool mixed = pel->N( ) > 0;
+  if (mixed && pel->N( ) != 4 * nt) refuse("pel must hold 4 pressure unknowns per tetrahedron (or be empty).");
+  Model m;
+  m.mixed = mixed;
+  m.nt = nt;
+  m.nd = mixed ? 34 : 30;
+  m.C1 = (*mat)[0];
+  m.C2 = (*mat)[1];
+  m.C3 = (*mat)[2];
+  m.kappa = (*mat)[3];
+  m.nU = lround((*mat)[4]);
+  if (!(m.kappa > 0) || m.nU <= 0) refuse("kappa and the number of unknowns must be positive.");
+  m.dof.resize(m.nd * nt);
+  m.grad.resize(12 * nt);
+  m.vol.resize(nt);
+  m.zv.resize(4 * nt);
+  m.scale.assign(&(*scale)[0], &(*scale)[0] + nt);
+  for (long k = 0; k < nt; ++k) {
+    const Mesh3::Element &K = Th[k];
+    R3 P[4];
+    for (int a = 0; a < 4; ++a) {
+      P[a] = K[a];
+      m.zv[4 * k + a] = P[a].z;
+    }
+    double h = 0;
+    for (int e = 0; e < 6; ++e) h = max(h, (P[kEdge[e][1]] - P[kEdge[e][0]]).norme( ));
+    const double tol = 1e-8 * h;
+    // local P2 dof -> node (0..3 vertices, 4 + e edges)
+    for (int i = 0; i < kNodes; ++i) {
+      const long d = (*el)[kNodes * k + i];
+      if (d < 0 || d >= nP2) refuse("a P2 dof number is out of range.");
+      R3 X((*xyz)[d], (*xyz)[nP2 + d], (*xyz)[2 * nP2 + d]);
+      int node = -1;
+      for (int a = 0; a < 4 && node < 0; ++a)
+        if ((X - P[a]).norme( ) < tol) node = a;
+      for (int e = 0; e < 6 && node < 0; ++e)
+        if ((X - (P[kEdge[e][0]] + P[kEdge[e][1]]) * 0.5).norme( ) < tol) node = 4 + e;
+      if (node < 0) refuse("a P2 dof is neither a vertex nor an edge midpoint of its tetrahedron.");
+      for (int c = 0; c < 3; ++c) {
+        long w = lround((*wmap)[c * nP2 + d]);
+        if (w < 0 || w >= m.nU) refuse("an unknown's number is out of range.");
+        m.dof[m.nd * k + 3 * node + c] = int(w);
+      }
+    }
+    if (mixed)
+      for (int a = 0; a < 4; ++a) {
+        long w = (*pel)[4 * k + a];
+        if (w < 0 || w >= m.nU) refuse("a pressure unknown's number is out of range.");
+        m.dof[m.nd * k + 30 + a] = int(w);
+      }
+    // grad lambda: rows of the inverse of [P1 - P0, P2 - P0, P3 - P0] (columns)
+    double B[3][3];
+    for (int a = 1; a < 4; ++a) {
+      R3 E = P[a] - P[0];
+      B[0][a - 1] = E.x;
+      B[1][a - 1] = E.y;
+      B[2][a - 1] = E.z;
+    }
+    const double dB = det3(B);
+    if (!(fabs(dB) > 0)) refuse("a tetrahedron has zero volume.");
+    double *gl = &m.grad[12 * k];
+    // inverse by cofactors: inv[r][s] = cof[s][r] / det
+    for (int r = 0; r < 3; ++r)
+      for (int s = 0; s < 3; ++s) {
+        int s1 = (s + 1) % 3, s2 = (s + 2) % 3, r1 = (r + 1) % 3, r2 = (r + 2) % 3;
+        gl[3 * (r + 1) + s] = (B[s1][r1] * B[s2][r2] - B[s1][r2] * B[s2][r1]) / dB;
+      }
+    for (int s = 0; s < 3; ++s) gl[s] = -(gl[3 + s] + gl[6 + s] + gl[9 + s]);
+    m.vol[k] = fabs(dB) / 6.;
+  }
+  m.blocked = true;
+  for (long k = 0; k < nt && m.blocked; ++k)
+    for (int n = 0; n < kNodes; ++n) {
+      const int *d = &m.dof[m.nd * k + 3 * n];
+      if (d[1] != d[0] + 1 || d[2] != d[0] + 2) m.blocked = false;
+    }
+  m.ready = true;
+  model = m;
+  return double(nt);
+}
+
+
+// ---- the loaded walls (follower pressures, MODEL.md section 4) -----------------------
+// On a wall the traction is -p c N dA0 (Nanson): the residual gains p int m.v with m = c N,
+// the tangent p int dm.v with dm = (F (g_m x N)) x e_l for the trial function e_l phi_m
+// (dc_iJ = eps_ikl eps_JMN F_kM dF_lN).  FreeFEM's 7-point degree-5 rule (qf5pT) integrates
+// both exactly (degree 4).
+double yeohWalls(const Mesh3 *const &pTh, KN< long > *const &labels) {
+  if (!model.ready) refuse("yeohSetup must come first.");
+  if (labels->N( ) != 2) refuse("yeohWalls takes [channel label, chamber label].");
+  const Mesh3 &Th = *pTh;
+  if (Th.nt != model.nt) refuse("the mesh is not the setup's.");
+  const GQuadratureFormular< R2 > &qf = QuadratureFormular_T_5;
+  if (qf.n != 7) refuse("internal: the face rule does not have 7 points.");
+  model.faces.clear( );
+  for (int b = 0; b < Th.nbe; ++b) {
+    const long lab = Th.be(b).lab;
+    const int which = lab == (*labels)[0] ? 0 : lab == (*labels)[1] ? 1 : -1;
+    if (which < 0) continue;
+    int ie;
+    const int k = Th.BoundaryElement(b, ie);
+    Model::Face f;
+    f.k = k;
+    f.which = which;
+    int fv[3], n = 0;
+    for (int a = 0; a < 4; ++a)
+      if (a != ie) fv[n++] = a;
+    const Mesh3::Element &K = Th[k];
+    const R3 A = K[fv[0]], B = K[fv[1]], C = K[fv[2]], O = K[ie];
+    R3 nn = (B - A) ^ (C - A);
+    const double len = nn.norme( );
+    if (!(len > 0)) refuse("a loaded wall triangle has zero area.");
+    if ((nn, (A - O)) < 0) nn = -nn;    // away from the opposite vertex: out of the body
+    f.N[0] = nn.x / len;
+    f.N[1] = nn.y / len;
+    f.N[2] = nn.z / len;
+    f.area = 0.5 * len;
+    for (int q = 0; q < 7; ++q) {
+      const double x = qf[q].x, y = qf[q].y;
+      for (int a = 0; a < 4; ++a) f.lam[q][a] = 0.;
+      f.lam[q][fv[0]] = 1. - x - y;
+      f.lam[q][fv[1]] = x;
+      f.lam[q][fv[2]] = y;
+    }
+    model.faces.push_back(f);
+  }
+  model.walls = true;
+  return double(model.faces.size( ));
+}
+
+const double *faceWeights( ) {
+  static double w[7];
+  const GQuadratureFormular< R2 > &qf = QuadratureFormular_T_5;
+  for (int q = 0; q < 7; ++q) w[q] = qf[q].a;
+  return w;
+}
+
+// F and m = cof(F) N at a face point; g, phi the shape gradients and values there.
+void faceState(const Model::Face &f, int q, const double *ue, double g[kNodes][3], double phi[kNodes],
+               double F[3][3], double m[3]) {
+  shapeAt(f.k, f.lam[q], g);
+  valuesAt(f.lam[q], phi);
+  for (int i = 0; i < 3; ++i)
+    for (int J = 0; J < 3; ++J) {
+      double s = (i == J);
+      for (int n = 0; n < kNodes; ++n) s += ue[3 * n + i] * g[n][J];
+      F[i][J] = s;
+    }
+  double c[3][3];
+  c[0][0] = F[1][1] * F[2][2] - F[1][2] * F[2][1];
+  c[0][1] = F[1][2] * F[2][0] - F[1][0] * F[2][2];
+  c[0][2] = F[1][0] * F[2][1] - F[1][1] * F[2][0];
+  c[1][0] = F[0][2] * F[2][1] - F[0][1] * F[2][2];
+  c[1][1] = F[0][0] * F[2][2] - F[0][2] * F[2][0];
+  c[1][2] = F[0][1] * F[2][0] - F[0][0] * F[2][1];
+  c[2][0] = F[0][1] * F[1][2] - F[0][2] * F[1][1];
+  c[2][1] = F[0][2] * F[1][0] - F[0][0] * F[1][2];
+  c[2][2] = F[0][0] * F[1][1] - F[0][1] * F[1][0];
+  for (int i = 0; i < 3; ++i) m[i] = c[i][0] * f.N[0] + c[i][1] * f.N[1] + c[i][2] * f.N[2];
+}
+
+// dm for the trial function e_l phi_n: dm[n][l][i]
+void faceDm(const Model::Face &f, const double g[kNodes][3], const double F[3][3], double dm[kNodes][3][3]) {
+  const double *N = f.N;
+  for (int n = 0; n < kNodes; ++n) {
+    const double w0 = g[n][1] * N[2] - g[n][2] * N[1], w1 = g[n][2] * N[0] - g[n][0] * N[2],
+                 w2 = g[n][0] * N[1] - g[n][1] * N[0];
+    double sv[3];
+    for (int k = 0; k < 3; ++k) sv[k] = F[k][0] * w0 + F[k][1] * w1 + F[k][2] * w2;
+    // s x e_l
+    dm[n][0][0] = 0.;
+    dm[n][0][1] = sv[2];
+    dm[n][0][2] = -sv[1];
+    dm[n][1][0] = -sv[2];
+    dm[n][1][1] = 0.;
+    dm[n][1][2] = sv[0];
+    dm[n][2][0] = sv[1];
+    dm[n][2][1] = -sv[0];
+    dm[n][2][2] = 0.;
+  }
+}
+
+void wallResidual(const KN< double > &u, KN< double > &R, const double p[2]) {
+  const double *wq = faceWeights( );
+  double ue[34], g[kNodes][3], phi[kNodes], F[3][3], m[3];
+  for (const Model::Face &f : model.faces) {
+    const double pw = p[f.which];
+    if (pw == 0.) continue;
+    gather(f.k, u, ue);
+    const int *dk = &model.dof[model.nd * f.k];
+    for (int q = 0; q < 7; ++q) {
+      faceState(f, q, ue, g, phi, F, m);
+      const double w = pw * wq[q] * f.area;
+      for (int n = 0; n < kNodes; ++n)
+        for (int i = 0; i < 3; ++i) R[dk[3 * n + i]] += w * m[i] * phi[n];
+    }
+  }
+}
+
+// the follower pressures' tangent into val (the pattern's values)
+void wallTangent(const KN< double > &u, vector< double > &val, int half, const double p[2]);
+
+// the chamber's column b = int m.v and row c = -int (v3 m3 + (z + u3) dm3(v)) (Boyle's coupling)
+double yeohChamber(KN< double > *const &pu, KN< double > *const &pb, KN< double > *const &pc) {
+  const KN< double > &u = *pu;
+  needReady(u);
+  if (!model.walls) refuse("yeohWalls must come before yeohChamber.");
+  if (pb->N( ) != model.nU || pc->N( ) != model.nU) refuse("yeohChamber's arrays must have the setup's size.");
+  KN< double > &b = *pb, &c = *pc;
+  b = 0.;
+  c = 0.;
+  const double *wq = faceWeights( );
+  double ue[34], g[kNodes][3], phi[kNodes], F[3][3], m[3], dm[kNodes][3][3];
+  for (const Model::Face &f : model.faces) {
+    if (f.which != 1) continue;
+    gather(f.k, u, ue);
+    const int *dk = &model.dof[model.nd * f.k];
+    for (int q = 0; q < 7; ++q) {
+      faceState(f, q, ue, g, phi, F, m);
+      faceDm(f, g, F, dm);
+      double z = 0., u3 = 0.;
+      for (int a = 0; a < 4; ++a) z += f.lam[q][a] * zVertex(f.k, a);
+      for (int n = 0; n < kNodes; ++n) u3 += phi[n] * ue[3 * n + 2];
+      const double w = wq[q] * f.area;
+      for (int n = 0; n < kNodes; ++n)
+        for (int i = 0; i < 3; ++i) {
+          b[dk[3 * n + i]] += w * m[i] * phi[n];
+          c[dk[3 * n + i]] -= w * ((i == 2 ? phi[n] * m[2] : 0.) + (z + u3) * dm[n][i][2]);
+        }
+    }
+  }
+  return 0.;
+}
+
+// -int (z + u3) m3 over the channel (which = 0) or the chamber (1)
+double yeohVolume(KN< double > *const &pu, const long &which) {
+  const KN< double > &u = *pu;
+  needReady(u);
+  if (!model.walls) refuse("yeohWalls must come before yeohVolume.");
+  const double *wq = faceWeights( );
+  double ue[34], g[kNodes][3], phi[kNodes], F[3][3], m[3], v = 0.;
+  for (const Model::Face &f : model.faces) {
+    if (f.which != which) continue;
+    gather(f.k, u, ue);
+    for (int q = 0; q < 7; ++q) {
+      faceState(f, q, ue, g, phi, F, m);
+      double z = 0., u3 = 0.;
+      for (int a = 0; a < 4; ++a) z += f.lam[q][a] * zVertex(f.k, a);
+      for (int n = 0; n < kNodes; ++n) u3 += phi[n] * ue[3 * n + 2];
+      v -= wq[q] * f.area * (z + u3) * m[2];
+    }
+  }
+  return v;
+}
+
+// ---- smallest det F ----------------------------------------------------------------
+double minJ(const KN< double > &u) {
+  double mn = 1e300;
+  double ue[34], g[kNodes][3], lam[4];
+  Point p;
+  for (long k = 0; k < model.nt; ++k) {
+    gather(k, u, ue);
+    for (int q = 0; q < 4; ++q) {
+      shape(k, q, g, lam);
+      double F[3][3];
+      for (int i = 0; i < 3; ++i)
+        for (int J = 0; J < 3; ++J) {
+          double s = (i == J);
+          for (int n = 0; n < kNodes; ++n) s += ue[3 * n + i] * g[n][J];
+          F[i][J] = s;
+        }
+      double J = det3(F);
+      if (std::isnan(J)) return nan("");
+      mn = min(mn, J);
+    }
+  }
+  (void)p;
+  return mn;
+}
+
+double yeohMinJ(KN< double > *const &u) {
+  needReady(*u);
+  return minJ(*u);
+}
+
+// ---- residual ------------------------------------------------------------------------
+double loadsOf(const KN< double > &loads, double p[2]) {
+  if (loads.N( ) != 2) refuse("the wall loads must be [channel pressure, chamber pressure].");
+  p[0] = loads[0];
+  p[1] = loads[1];
+  if ((p[0] != 0. || p[1] != 0.) && !model.walls) refuse("yeohWalls must come before loaded walls.");
+  return 0.;
+}
+
+double yeohResidual(KN< double > *const &pu, KN< double > *const &pR, KN< double > *const &loads) {
+  const KN< double > &u = *pu;
+  KN< double > &R = *pR;
+  needReady(u);
+  if (R.N( ) != model.nU) refuse("the residual's array does not have the setup's size.");
+  double pw[2];
+  loadsOf(*loads, pw);
+  double ue[34], re[34], g[kNodes][3], lam[4];
+  Point p;
+  for (long k = 0; k < model.nt; ++k) {
+    gather(k, u, ue);
+    fill(re, re + model.nd, 0.);
+    const double w = 0.25 * model.vol[k];
+    for (int q = 0; q < 4; ++q) {
+      shape(k, q, g, lam);
+      state(k, ue, g, lam, p);
+      for (int n = 0; n < kNodes; ++n)
+        for (int i = 0; i < 3; ++i)
+          re[3 * n + i] += w * (p.P[i][0] * g[n][0] + p.P[i][1] * g[n][1] + p.P[i][2] * g[n][2]);
+      if (model.mixed) {
+        const double h = p.J - 1. - p.pv / (model.kappa * model.scale[k]);
+        for (int a = 0; a < 4; ++a) re[30 + a] += w * lam[a] * h;
+      }
+    }
+    const int *dk = &model.dof[model.nd * k];
+    for (int m = 0; m < model.nd; ++m) R[dk[m]] += re[m];
+  }
+  wallResidual(u, R, pw);
+  return 0.;
+}
+
+// ---- tangent -------------------------------------------------------------------------
+void buildPattern(int half) {
+  const long nU = model.nU, nt = model.nt;
+  const int nd = model.nd;
+  // unknown -> elements
+  vector< int > cnt(nU + 1, 0);
+  for (long k = 0; k < nt; ++k)
+    for (int m = 0; m < nd; ++m) cnt[model.dof[nd * k + m] + 1]++;
+  for (long r = 0; r < nU; ++r) cnt[r + 1] += cnt[r];
+  vector< int > elOf(cnt[nU]), pos(cnt.begin( ), cnt.end( ) - 1);
+  for (long k = 0; k < nt; ++k)
+    for (int m = 0; m < nd; ++m) elOf[pos[model.dof[nd * k + m]]++] = int(k);
+  vector< int > mark(nU, -1), row;
+  model.rowp.assign(nU + 1, 0);
+  model.cols.clear( );
+  for (long r = 0; r < nU; ++r) {
+    row.clear( );
+    for (int e = cnt[r]; e < cnt[r + 1]; ++e) {
+      const int *dk = &model.dof[nd * elOf[e]];
+      for (int m = 0; m < nd; ++m) {
+        int c = dk[m];
+        if ((half && c > r) || mark[c] == r) continue;
+        mark[c] = int(r);
+        row.push_back(c);
+      }
+    }
+    if (mark[r] != r) row.push_back(int(r));    // a diagonal in every row (an unknown on no element)
+    sort(row.begin( ), row.end( ));
+    model.cols.insert(model.cols.end( ), row.begin( ), row.end( ));
+    model.rowp[r + 1] = int(model.cols.size( ));
+  }
+  model.patternHalf = half;
+}
+
+inline long where(int r, int c) {
+  const int *b = &model.cols[model.rowp[r]], *e = &model.cols[model.rowp[r + 1]];
+  const int *f = lower_bound(b, e, c);
+  if (f == e || *f != c) return -1;
+  return long(f - &model.cols[0]);
+}
+
+inline long whereOrStop(int r, int c) {
+  const long at = where(r, c);
+  if (at < 0) refuse("internal: an element entry is outside the pattern.");
+  return at;
+}
+
+// Add an element matrix ke (n x n local, row stride ld) at unknowns dk into the pattern's values.
+// When a node's three components are consecutive unknowns (FreeFEM numbers [P2, P2, P2] node by
+// node), one search finds the three columns of a node block.
+void scatter(const int *dk, int n, const double *ke, int ld, int half, vector< double > &val) {
+  for (int a = 0; a < n; ++a) {
+    const int r = dk[a];
+    const double *row = ke + ld * a;
+    for (int b = 0; b < n;) {
+      const int c = dk[b];
+      const bool block = model.blocked && b < 30 && b % 3 == 0;
+      if (block) {
+        if (!(half && c > r)) {
+          if (!half || c + 2 <= r) {
+            const long at = whereOrStop(r, c);
+            val[at] += row[b];
+            val[at + 1] += row[b + 1];
+            val[at + 2] += row[b + 2];
+          } else {
+            for (int kk = 0; kk < 3; ++kk)
+              if (c + kk <= r) val[whereOrStop(r, c + kk)] += row[b + kk];
+          }
+        }
+        b += 3;
+      } else {
+        if (!(half && c > r)) val[whereOrStop(r, c)] += row[b];
+        ++b;
+      }
+    }
+  }
+}
+
+void wallTangent(const KN< double > &u, vector< double > &val, int half, const double p[2]) {
+  const double *wq = faceWeights( );
+  double ue[34], g[kNodes][3], phi[kNodes], F[3][3], m[3], dm[kNodes][3][3], ke[30][30];
+  for (const Model::Face &f : model.faces) {
+    const double pw = p[f.which];
+    if (pw == 0.) continue;
+    gather(f.k, u, ue);
+    for (int a = 0; a < 30; ++a)
+      for (int b = 0; b < 30; ++b) ke[a][b] = 0.;
+    for (int q = 0; q < 7; ++q) {
+      faceState(f, q, ue, g, phi, F, m);
+      faceDm(f, g, F, dm);
+      const double w = pw * wq[q] * f.area;
+      for (int n = 0; n < kNodes; ++n)
+        for (int i = 0; i < 3; ++i)
+          for (int mm = 0; mm < kNodes; ++mm)
+            for (int l = 0; l < 3; ++l) ke[3 * n + i][3 * mm + l] += w * phi[n] * dm[mm][l][i];
+    }
+    scatter(&model.dof[model.nd * f.k], 30, &ke[0][0], 30, half, val);
+  }
+}
+
+double yeohTangent(KN< double > *const &pu, Matrice_Creuse< double > *const &pK, KN< double > *const &loads) {
+  const KN< double > &u = *pu;
+  needReady(u);
+  double pw[2];
+  loadsOf(*loads, pw);
+  HashMatrix< int, double > *hm = pK->pHM( );
+  if (!hm) refuse("the matrix must be assembled (a varf on the unknowns) before yeohTangent.");
+  if (hm->n != model.nU || hm->m != model.nU) refuse("the matrix does not have the setup's size.");
+  const int half = hm->half ? 1 : 0;
+  if (model.patternHalf != half) buildPattern(half);
+  const long nnz = long(model.cols.size( ));
+  vector< double > val(nnz, 0.);
+  // the varf's terms (walls, Dirichlet diagonals)
+  for (size_t q = 0; q < hm->nnz; ++q) {
+    int r = hm->i[q], c = hm->j[q];
+    if (half && c > r) swap(r, c);
+    long at = where(r, c);
+    if (at < 0) refuse("the matrix couples unknowns of no common tetrahedron.");
+    val[at] += hm->aij[q];
+  }
+  const int nd = model.nd;
+  double ue[34], g[kNodes][3], lam[4], A[9][9], H[kNodes][9][3], ke[34][34];
+  Point p;
+  for (long k = 0; k < model.nt; ++k) {
+    gather(k, u, ue);
+    for (int a = 0; a < nd; ++a)
+      for (int b = 0; b < nd; ++b) ke[a][b] = 0.;
+    const double w = 0.25 * model.vol[k];
+    for (int q = 0; q < 4; ++q) {
+      shape(k, q, g, lam);
+      state(k, ue, g, lam, p);
+      tangentAt(k, p, A);
+      // H[m][iJ][k] = sum_L A_iJkL g_mL
+      for (int m = 0; m < kNodes; ++m)
+        for (int iJ = 0; iJ < 9; ++iJ)
+          for (int kk = 0; kk < 3; ++kk)
+            H[m][iJ][kk] = A[iJ][3 * kk] * g[m][0] + A[iJ][3 * kk + 1] * g[m][1] + A[iJ][3 * kk + 2] * g[m][2];
+      for (int n = 0; n < kNodes; ++n)
+        for (int m = 0; m <= n; ++m)
+          for (int i = 0; i < 3; ++i)
+            for (int kk = 0; kk < 3; ++kk) {
+              const double v =
+                  g[n][0] * H[m][3 * i][kk] + g[n][1] * H[m][3 * i + 1][kk] + g[n][2] * H[m][3 * i + 2][kk];
+              ke[3 * n + i][3 * m + kk] += w * v;
+            }
+      if (model.mixed) {
+        const double ik = 1. / (model.kappa * model.scale[k]);
+        for (int a = 0; a < 4; ++a) {
+          for (int n = 0; n < kNodes; ++n)
+            for (int i = 0; i < 3; ++i) {
+              const double v = p.c[i][0] * g[n][0] + p.c[i][1] * g[n][1] + p.c[i][2] * g[n][2];
+              ke[30 + a][3 * n + i] += w * lam[a] * v;
+            }
+          for (int b = 0; b < 4; ++b) ke[30 + a][30 + b] -= w * lam[a] * lam[b] * ik;
+        }
+      }
+    }
+    // the symmetric element matrix whole: node blocks above the diagonal, the pressure columns
+    for (int n = 0; n < kNodes; ++n)
+      for (int m = n + 1; m < kNodes; ++m)
+        for (int i = 0; i < 3; ++i)
+          for (int kk = 0; kk < 3; ++kk) ke[3 * n + i][3 * m + kk] = ke[3 * m + kk][3 * n + i];
+    if (model.mixed)
+      for (int a = 30; a < 34; ++a)
+        for (int b = 0; b < 30; ++b) ke[b][a] = ke[a][b];
+    scatter(&model.dof[nd * k], nd, &ke[0][0], 34, half, val);
+  }
+  wallTangent(u, val, half, pw);
+  hm->set(int(model.nU), int(model.nU), half, size_t(nnz), model.rowp.data( ), model.cols.data( ), val.data( ), 0, 1);
+  // the entries are in row order with sorted columns: no sort before the solver's CSR form
+  hm->state = HashMatrix< int, double >::sorted_ij;
+  return 0.;
+}
+
+// ---- one point's state (the template's stress check) ----------------------------------
+double yeohState(KN< double > *const &pu, KN< double > *const &out) {
+  needReady(*pu);
+  if (out->N( ) != 18) refuse("yeohState's output must hold 18 values.");
+  double ue[34], g[kNodes][3], lam[4];
+  Point p;
+  gather(0, *pu, ue);
+  shape(0, 0, g, lam);
+  state(0, ue, g, lam, p);
+  for (int i = 0; i < 3; ++i)
+    for (int J = 0; J < 3; ++J) {
+      (*out)[3 * i + J] = p.F[i][J];
+      (*out)[9 + 3 * i + J] = p.P[i][J];
+    }
+  return p.J;
+}
+
+}    // namespace
+
+static void Load_Init( ) {
+  Global.Add("yeohSetup", "(",
+             new OneOperator7_< double, const Mesh3 *, KN< long > *, KN< double > *, KN< double > *, KN< long > *,
+                                KN< double > *, KN< double > * >(yeohSetup));
+  Global.Add("yeohMinJ", "(", new OneOperator1_< double, KN< double > * >(yeohMinJ));
+  Global.Add("yeohWalls", "(", new OneOperator2_< double, const Mesh3 *, KN< long > * >(yeohWalls));
+  Global.Add("yeohResidual", "(",
+             new OneOperator3_< double, KN< double > *, KN< double > *, KN< double > * >(yeohResidual));
+  Global.Add("yeohTangent", "(",
+             new OneOperator3_< double, KN< double > *, Matrice_Creuse< double > *, KN< double > * >(yeohTangent));
+  Global.Add("yeohChamber", "(",
+             new OneOperator3_< double, KN< double > *, KN< double > *, KN< double > * >(yeohChamber));
+  Global.Add("yeohVolume", "(", new OneOperator2_< double, KN< double > *, long >(yeohVolume));
+  Global.Add("yeohState", "(", new OneOperator2_< double, KN< double > *, KN< double > * >(yeohState));
+}
+LOADFUNC(Load_Init)

@@ -1,0 +1,147 @@
+"""cupflow's compiled hyperelastic assembly (plugins/cupflow_yeoh.cpp) against the interpreted one.
+
+The two assemblies are independent codes for the same discrete equations: the
+template's FreeFEM varfs over quadrature-point fields (``assembly =
+"interpreted"``) and the plugin's element loops in C++ (the default).  Both
+run the same Newton loop on the same mesh, so every number must agree to
+rounding: F, dV and dP of each load, the Newton history (tangents, Broyden
+steps), the linearised solve and the finite-difference check of the tangent.
+The physics of the compiled path (closed-form stretch, the sphere, the slab)
+is tested in test_hyperelastic.py and test_soft.py, which use the default.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from cupflow import plugin, tools
+from cupflow.design import Substrate, preset
+from cupflow.hyperelastic import NewtonOptions, solve_hyperelastic_mesh
+from cupflow.mesh import build_cup_mesh, build_soft_mesh
+from cupflow.result import Fidelity
+from cupflow.solve import run_freefem
+
+LOADS = [2.0, 9.0, 16.0]
+
+
+@pytest.fixture(scope="module")
+def cup(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("cup") / "cup.msh"
+    build_cup_mesh(preset("design1"), path, h=2.5, h_channel=2.5)
+    return path
+
+
+def _pair(mesh: Path, tmp: Path, loads: list[float] = LOADS, **kw):  # type: ignore[no-untyped-def]
+    """The same solve with both assemblies."""
+    d = preset("design1")
+    newton = kw.pop("newton", {})
+    return [
+        solve_hyperelastic_mesh(
+            mesh, loads, V0=d.V0, area=d.A, workdir=tmp / asm, options=NewtonOptions(assembly=asm, **newton), **kw
+        )
+        for asm in ("interpreted", "compiled")
+    ]
+
+
+def _same(a, b, rel: float = 1e-10) -> None:  # type: ignore[no-untyped-def]
+    for ra, rb in zip(a.results, b.results, strict=True):
+        assert ra.ok and rb.ok, (ra.reason, rb.reason)
+        for name in ("F_N", "dV_mm3", "dP_kPa"):
+            assert getattr(rb, name) == pytest.approx(getattr(ra, name), rel=rel, abs=1e-14), name
+        assert rb.iterations == ra.iterations and rb.load_steps == ra.load_steps
+    assert b.timings["tangents"] == a.timings["tangents"]
+    assert b.timings["broyden_steps"] == a.timings["broyden_steps"]
+
+
+def test_compiled_matches_interpreted_cup(cup: Path, tmp_path: Path) -> None:
+    """The cup with the gas (symmetric storage): same loads, Newton history, linear limit, FD check."""
+    fid = Fidelity(name="hyperelastic", mesh_size=2.5)
+    interp, comp = _pair(cup, tmp_path, fidelity=fid, linear_check=True, fd_check=True)
+    _same(interp, comp)
+    li, lc = interp.record.linear, comp.record.linear
+    for key in ("dV", "dP", "dVchannel"):
+        assert lc[key] == pytest.approx(li[key], rel=1e-10)
+    # the finite-difference check of the compiled tangent: first-order error, as the interpreted
+    # one's (the smallest steps are rounding, not truncation: left out)
+    errs = [e[1] for e in comp.record.fdcheck][:4]
+    assert errs == pytest.approx([e[1] for e in interp.record.fdcheck][:4], rel=1e-3)
+    assert errs[2] < 0.02 * errs[0]
+    # compiled assembly keeps no quadrature-point fields: less memory
+    assert comp.peak_memory_MB < interp.peak_memory_MB
+
+
+def test_compiled_matches_interpreted_p2(cup: Path, tmp_path: Path) -> None:
+    """The pure-displacement P2 element (no pressure unknowns, kappa in the tangent)."""
+    interp, comp = _pair(cup, tmp_path, [2.0, 9.0], fidelity=Fidelity(name="hyperelastic", mesh_size=2.5, element="p2"))
+    _same(interp, comp)
+
+
+def test_compiled_matches_interpreted_unsymmetric(cup: Path, tmp_path: Path) -> None:
+    """Full (unsymmetric) storage: no gas, the channel's follower load alone."""
+    interp, comp = _pair(cup, tmp_path, [2.0, 9.0], gas="none")
+    _same(interp, comp)
+
+
+def test_compiled_matches_interpreted_soft_slab(tmp_path: Path) -> None:
+    """A soft substrate: the moduli scaled element by element, the chamber floor on the slab."""
+    mesh = tmp_path / "soft.msh"
+    build_soft_mesh(preset("design1"), Substrate(kind="soft"), mesh, h=3.0)
+    interp, comp = _pair(mesh, tmp_path, [2.0, 9.0], slab_factor=0.5)
+    _same(interp, comp)
+    for ra, rb in zip(interp.results, comp.results, strict=True):
+        assert rb.extras["lift_mm"] == pytest.approx(ra.extras["lift_mm"], rel=1e-9)
+
+
+@pytest.mark.parametrize("solver", ["mumps", "umfpack64", "mumps-ooc"])
+def test_compiled_matrix_suits_every_solver(cup: Path, tmp_path: Path, solver: str) -> None:
+    """The plugin's matrix (lower triangle, sorted; full for UMFPACK64) goes to each solver as
+    FreeFEM's own would."""
+    d = preset("design1")
+    fid = Fidelity(name="hyperelastic", mesh_size=2.5)
+    ref = solve_hyperelastic_mesh(cup, [2.0, 9.0], V0=d.V0, area=d.A, workdir=tmp_path / "ref", fidelity=fid)
+    other = solve_hyperelastic_mesh(
+        cup, [2.0, 9.0], V0=d.V0, area=d.A, workdir=tmp_path / solver, fidelity=replace(fid, solver=solver)
+    )
+    for a, b in zip(ref.results, other.results, strict=True):
+        assert a.ok and b.ok
+        assert b.F_N == pytest.approx(a.F_N, rel=1e-8)
+
+
+def test_plugin_refuses_data_that_does_not_match_the_mesh(tmp_path: Path) -> None:
+    """Wrong sizes, and P2 dofs that are not the element's nodes, stop the script (exit 1)."""
+    plugin.ensure()
+    ff = tools.freefem()
+    body = """
+mesh3 Th = cube(2, 2, 2);
+fespace Vs(Th, P2);
+int[int] el(Th.nt*10);
+for (int k = 0; k < Th.nt; k++) for (int i = 0; i < 10; i++) el[10*k + i] = Vs(k, i);
+Vs xs = x, ys = y, zs = z;
+real[int] xyz(3*Vs.ndof);
+xyz(0:Vs.ndof - 1) = xs[]; xyz(Vs.ndof:2*Vs.ndof - 1) = ys[]; xyz(2*Vs.ndof:3*Vs.ndof - 1) = zs[];
+real[int] wmap(3*Vs.ndof);
+for (int i = 0; i < 3*Vs.ndof; i++) wmap[i] = i;
+int[int] pel(0);
+real[int] sc(Th.nt);
+sc = 1.;
+real[int] mat = [1., 0., 0., 10., 3*Vs.ndof];
+BREAK
+yeohSetup(Th, el, xyz, wmap, pel, sc, mat);
+cout << "setup ok" << endl;
+"""
+    cases = {
+        "": (0, "setup ok"),
+        "sc.resize(3);": (1, "scale must hold one value per tetrahedron"),
+        "xyz[0] += 0.01;": (1, "neither a vertex nor an edge midpoint"),
+        "mat[4] = 5;": (1, "out of range"),
+    }
+    for i, (brk, (code, text)) in enumerate(cases.items()):
+        folder = tmp_path / f"case{i}"
+        folder.mkdir()
+        (folder / "t.edp").write_text('load "msh3"\nload "cupflow_yeoh"\n' + body.replace("BREAK", brk))
+        run = run_freefem(folder, "t.edp", timeout=60, ff=ff)
+        assert run.returncode == code, brk
+        assert text in run.log_path.read_text(), brk
