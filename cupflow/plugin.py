@@ -44,7 +44,7 @@ NAMES = (NAME, YEOH)
 APT_FIX = "apt-get install -y libfreefem++-dev libmumps-seq-dev"
 
 #: Sequential MUMPS's libraries (Debian's libmumps-seq-dev) and its headers' folder.
-MUMPS_LIBS = ("-ldmumps_seq", "-lmumps_common_seq", "-lpord_seq", "-lmpiseq_seq")
+MUMPS_LIBS = ("-ldmumps_seq", "-lsmumps_seq", "-lmumps_common_seq", "-lpord_seq", "-lmpiseq_seq")
 MUMPS_INCLUDE = "/usr/include/mumps_seq"
 
 _BUILD_TIMEOUT_S = 600

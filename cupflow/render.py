@@ -43,6 +43,7 @@ KNOWN_NAMES = frozenset(
         "mumps",
         "mumps-keep",
         "mumps-ooc",
+        "mumps-single",
         "umfpack64",
     }
 )
@@ -56,14 +57,20 @@ SOLVER_PLUGINS: dict[str, tuple[str, bool]] = {
     "mumps": ("MUMPS_seq", True),
     "mumps-keep": ("cupflow_mumps", True),
     "mumps-ooc": ("cupflow_mumps", True),
+    "mumps-single": ("cupflow_mumps", True),
     "umfpack64": ("UMFPACK64", False),
 }
 
 #: The ``lparams`` (index, value) pairs a solver passes to ``set`` (cupflow_mumps
 #: only, ``plugins/cupflow_mumps.cpp``): SYM = 1 as FreeFEM's MUMPS_seq
 #: (index -1), keep the analysis for the next matrix of the same pattern
-#: (index 0), ICNTL(22) = 1 out-of-core factors.
-SOLVER_LPARAMS: dict[str, tuple[int, ...]] = {"mumps-keep": (-1, 1, 0, 1), "mumps-ooc": (-1, 1, 0, 1, 22, 1)}
+#: (index 0), ICNTL(22) = 1 out-of-core factors, single-precision factors with
+#: iterative refinement in double (index -3).
+SOLVER_LPARAMS: dict[str, tuple[int, ...]] = {
+    "mumps-keep": (-1, 1, 0, 1),
+    "mumps-ooc": (-1, 1, 0, 1, 22, 1),
+    "mumps-single": (-1, 1, 0, 1, -3, 1),
+}
 
 #: File names inside a work folder that the scripts read and write.
 MESH_FILE = "mesh.msh"

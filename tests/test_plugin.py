@@ -80,6 +80,31 @@ for (int k = 1; k <= 2; k++) {
     assert not list(tmp_path.glob("cupflow_ooc_*"))  # the out-of-core files are gone at the end
 
 
+def test_single_precision_factors_refine_to_the_double_answer(ff: tools.FreeFem, tmp_path: Path) -> None:
+    """SMUMPS factors with refinement in double reach MUMPS_seq's solution (index -3 of
+    lparams), and the refinement reports its steps."""
+    body = (
+        'load "MUMPS_seq"\n'
+        + _LAPLACE
+        + """
+matrix A0 = va(Vh, Vh, sym = 1);
+set(A0, solver = "MUMPSSEQ", sym = 1);
+real[int] x0 = A0^-1 * b;
+matrix A = va(Vh, Vh, sym = 1);
+int[int] lp = [-3, 1, -2, 2];
+set(A, solver = "CUPFLOWMUMPS", sym = 1, lparams = lp);
+real[int] x = A^-1 * b;
+x -= x0;
+cout << "cupflow-diff " << x.linfty / x0.linfty << endl;
+"""
+    )
+    code, out = _run(ff, tmp_path, body)
+    assert code == 0, out
+    (diff,) = [float(line.split()[1]) for line in out.splitlines() if line.startswith("cupflow-diff")]
+    assert diff < 1e-10
+    assert "refinement 0" in out and "(single)" in out
+
+
 def test_plugin_poisons_the_solution_of_a_singular_matrix(ff: tools.FreeFem, tmp_path: Path) -> None:
     """A zero matrix: MUMPS's factorisation fails, the solution is NaN (never b or zero)."""
     body = """
@@ -120,13 +145,14 @@ def test_ints_filter_refuses_what_is_not_an_integer() -> None:
 def test_linear_mumps_ooc_gives_the_mumps_answer(tmp_path: Path) -> None:
     mesh = build_sphere_octant_mesh(tmp_path / "octant.msh", 5.0, 10.0, 1.0).path
     out = {}
-    for solver in ("mumps", "mumps-ooc"):
+    for solver in ("mumps", "mumps-ooc", "mumps-single"):
         rep = solve_mesh(mesh, [1.0], V0=1e6, area=1.0, fidelity=Fidelity(solver=solver), workdir=tmp_path / solver)
         (r,) = rep.results
         assert r.ok, r.reason
         out[solver] = r.extras["b_mm3_per_kPa"]
         assert not list((tmp_path / solver).glob("cupflow_ooc_*"))
     assert out["mumps-ooc"] == pytest.approx(out["mumps"], rel=1e-10)
+    assert out["mumps-single"] == pytest.approx(out["mumps"], rel=1e-8)
 
 
 def test_hyperelastic_plugin_solvers_give_the_mumps_answer(tmp_path: Path) -> None:
@@ -142,9 +168,9 @@ def test_hyperelastic_plugin_solvers_give_the_mumps_answer(tmp_path: Path) -> No
             workdir=tmp_path / s,
             fidelity=Fidelity(name="hyperelastic", mesh_size=2.5, solver=s),
         )
-        for s in ("mumps", "mumps-keep", "mumps-ooc")
+        for s in ("mumps", "mumps-keep", "mumps-ooc", "mumps-single")
     }
-    for s in ("mumps-keep", "mumps-ooc"):
+    for s in ("mumps-keep", "mumps-ooc", "mumps-single"):
         for a, b in zip(reps[s].results, reps["mumps"].results, strict=True):
             assert a.ok and b.ok, (a.reason, b.reason)
             assert a.F_N == pytest.approx(b.F_N, rel=1e-8)
