@@ -43,6 +43,18 @@ real[int] b = va(0, Vh);
 """
 
 
+# The same system solved by FreeFEM's MUMPS_seq: x0, the reference.
+_REFERENCE = (
+    'load "MUMPS_seq"\n'
+    + _LAPLACE
+    + """
+matrix A0 = va(Vh, Vh, sym = 1);
+set(A0, solver = "MUMPSSEQ", sym = 1);
+real[int] x0 = A0^-1 * b;
+"""
+)
+
+
 def test_plugin_builds_once_into_its_folder(ff: tools.FreeFem) -> None:
     folder = plugin.ensure()
     so = folder / f"{plugin.NAME}.so"
@@ -54,12 +66,8 @@ def test_plugin_builds_once_into_its_folder(ff: tools.FreeFem) -> None:
 
 def test_plugin_solves_as_mumps_seq_and_reuses_the_analysis(ff: tools.FreeFem, tmp_path: Path) -> None:
     body = (
-        'load "MUMPS_seq"\n'
-        + _LAPLACE
+        _REFERENCE
         + """
-matrix A0 = va(Vh, Vh, sym = 1);
-set(A0, solver = "MUMPSSEQ", sym = 1);
-real[int] x0 = A0^-1 * b;
 int[int] lp = [0, 1, -2, 2, 22, 1];
 for (int k = 1; k <= 2; k++) {
     matrix A = va(Vh, Vh, sym = 1);
@@ -84,12 +92,8 @@ def test_single_precision_factors_refine_to_the_double_answer(ff: tools.FreeFem,
     """SMUMPS factors with refinement in double reach MUMPS_seq's solution (index -3 of
     lparams), and the refinement reports its steps."""
     body = (
-        'load "MUMPS_seq"\n'
-        + _LAPLACE
+        _REFERENCE
         + """
-matrix A0 = va(Vh, Vh, sym = 1);
-set(A0, solver = "MUMPSSEQ", sym = 1);
-real[int] x0 = A0^-1 * b;
 matrix A = va(Vh, Vh, sym = 1);
 int[int] lp = [-3, 1, -2, 2];
 set(A, solver = "CUPFLOWMUMPS", sym = 1, lparams = lp);
