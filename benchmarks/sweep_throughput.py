@@ -27,7 +27,7 @@ from pathlib import Path
 
 from cupflow import load_study
 from cupflow.analysis import agreement
-from cupflow.result import FIDELITIES, Fidelity
+from cupflow.result import FIDELITIES, SOLVERS, Fidelity
 from cupflow.store import read_results
 from cupflow.sweep import format_duration, make_plan, run_sweep, run_two_stage
 
@@ -43,11 +43,14 @@ def measure(
     mesh_size: float | None,
     timeout: float | None,
     sizes: tuple[float, float, float] | None = None,
+    solver: str | None = None,
 ) -> dict[str, float | int | str]:
     study = load_study(spec)
     fid: str | Fidelity = fidelity
     if sizes is not None:  # a graded mesh: bulk, channel walls, singular edges
-        fid = Fidelity(name=fidelity, mesh_size=sizes[0], channel_size=sizes[1], edge_size=sizes[2])
+        fid = Fidelity(name=fidelity, mesh_size=sizes[0], channel_size=sizes[1], edge_size=sizes[2], solver=solver)
+    elif solver is not None:
+        fid = Fidelity(name=fidelity, mesh_size=mesh_size, solver=solver)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.h5"
         plan = make_plan(study, out, fidelity=fid, mesh_size=mesh_size, sample=sample, seed=seed, timeout=timeout)
@@ -80,6 +83,7 @@ def main() -> None:
     ap.add_argument("--mesh-size", type=float, default=None, help="mm, a uniform mesh (default: the production mesh)")
     ap.add_argument("--sizes", default=None, metavar="MESH:CHANNEL:EDGE", help="a graded mesh's sizes in mm")
     ap.add_argument("--timeout", type=float, default=1800.0, help="seconds per design")
+    ap.add_argument("--solver", default=None, choices=SOLVERS, help="sparse solver (default: the fidelity's)")
     ap.add_argument("--two-stage", default=None, metavar="K,N", help="run the two-stage study: top K plus N sample")
     ap.add_argument("--refine-sizes", default=None, metavar="MESH:CHANNEL:EDGE", help="two-stage: stage 2's mesh")
     ap.add_argument("--results", type=Path, default=None, help="two-stage: the results file to keep (resumes)")
@@ -91,7 +95,7 @@ def main() -> None:
     for fid in args.fidelities.split(","):
         for j in (int(w) for w in args.workers.split(",")):
             sizes = tuple(float(v) for v in args.sizes.split(":")) if args.sizes else None
-            r = measure(args.spec, fid, j, args.sample, args.seed, args.mesh_size, args.timeout, sizes)  # type: ignore[arg-type]
+            r = measure(args.spec, fid, j, args.sample, args.seed, args.mesh_size, args.timeout, sizes, args.solver)  # type: ignore[arg-type]
             rows.append(r)
             if r["failed"] == r["cases"]:
                 print(f"{fid:>12}  -j {j}: every case failed ({r['reason']}); fidelity unavailable here")
