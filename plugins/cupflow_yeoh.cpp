@@ -102,6 +102,29 @@ inline double det3(const double m[3][3]) {
          m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
 }
 
+// F = I + grad u from the element's unknowns ue and the shape gradients g.
+void deformation(const double *ue, const double g[kNodes][3], double F[3][3]) {
+  for (int i = 0; i < 3; ++i)
+    for (int J = 0; J < 3; ++J) {
+      double s = (i == J);
+      for (int n = 0; n < kNodes; ++n) s += ue[3 * n + i] * g[n][J];
+      F[i][J] = s;
+    }
+}
+
+// c = cof F (c_iJ = d det F / d F_iJ).
+void cofactor(const double F[3][3], double c[3][3]) {
+  c[0][0] = F[1][1] * F[2][2] - F[1][2] * F[2][1];
+  c[0][1] = F[1][2] * F[2][0] - F[1][0] * F[2][2];
+  c[0][2] = F[1][0] * F[2][1] - F[1][1] * F[2][0];
+  c[1][0] = F[0][2] * F[2][1] - F[0][1] * F[2][2];
+  c[1][1] = F[0][0] * F[2][2] - F[0][2] * F[2][0];
+  c[1][2] = F[0][1] * F[2][0] - F[0][0] * F[2][1];
+  c[2][0] = F[0][1] * F[1][2] - F[0][2] * F[1][1];
+  c[2][1] = F[0][2] * F[1][0] - F[0][0] * F[1][2];
+  c[2][2] = F[0][0] * F[1][1] - F[0][1] * F[1][0];
+}
+
 // P2 shape function gradients (10 x 3) of element k at barycentric coordinates lam.
 void shapeAt(long k, const double lam[4], double g[kNodes][3]) {
   const double *gl = &model.grad[12 * k];
@@ -128,22 +151,9 @@ void shape(long k, int q, double g[kNodes][3], double lam[4]) {
 
 // Kinematics and stress at a point from the element's unknowns ue (nd values).
 void state(long k, const double *ue, const double g[kNodes][3], const double lam[4], Point &p) {
-  for (int i = 0; i < 3; ++i)
-    for (int J = 0; J < 3; ++J) {
-      double s = (i == J);
-      for (int n = 0; n < kNodes; ++n) s += ue[3 * n + i] * g[n][J];
-      p.F[i][J] = s;
-    }
+  deformation(ue, g, p.F);
   const double(*F)[3] = p.F;
-  p.c[0][0] = F[1][1] * F[2][2] - F[1][2] * F[2][1];
-  p.c[0][1] = F[1][2] * F[2][0] - F[1][0] * F[2][2];
-  p.c[0][2] = F[1][0] * F[2][1] - F[1][1] * F[2][0];
-  p.c[1][0] = F[0][2] * F[2][1] - F[0][1] * F[2][2];
-  p.c[1][1] = F[0][0] * F[2][2] - F[0][2] * F[2][0];
-  p.c[1][2] = F[0][1] * F[2][0] - F[0][0] * F[2][1];
-  p.c[2][0] = F[0][1] * F[1][2] - F[0][2] * F[1][1];
-  p.c[2][1] = F[0][2] * F[1][0] - F[0][0] * F[1][2];
-  p.c[2][2] = F[0][0] * F[1][1] - F[0][1] * F[1][0];
+  cofactor(p.F, p.c);
   p.J = F[0][0] * p.c[0][0] + F[0][1] * p.c[0][1] + F[0][2] * p.c[0][2];
   p.I1 = 0;
   for (int i = 0; i < 3; ++i)
@@ -351,22 +361,9 @@ void faceState(const Model::Face &f, int q, const double *ue, double g[kNodes][3
                double F[3][3], double m[3]) {
   shapeAt(f.k, f.lam[q], g);
   valuesAt(f.lam[q], phi);
-  for (int i = 0; i < 3; ++i)
-    for (int J = 0; J < 3; ++J) {
-      double s = (i == J);
-      for (int n = 0; n < kNodes; ++n) s += ue[3 * n + i] * g[n][J];
-      F[i][J] = s;
-    }
+  deformation(ue, g, F);
   double c[3][3];
-  c[0][0] = F[1][1] * F[2][2] - F[1][2] * F[2][1];
-  c[0][1] = F[1][2] * F[2][0] - F[1][0] * F[2][2];
-  c[0][2] = F[1][0] * F[2][1] - F[1][1] * F[2][0];
-  c[1][0] = F[0][2] * F[2][1] - F[0][1] * F[2][2];
-  c[1][1] = F[0][0] * F[2][2] - F[0][2] * F[2][0];
-  c[1][2] = F[0][1] * F[2][0] - F[0][0] * F[2][1];
-  c[2][0] = F[0][1] * F[1][2] - F[0][2] * F[1][1];
-  c[2][1] = F[0][2] * F[1][0] - F[0][0] * F[1][2];
-  c[2][2] = F[0][0] * F[1][1] - F[0][1] * F[1][0];
+  cofactor(F, c);
   for (int i = 0; i < 3; ++i) m[i] = c[i][0] * f.N[0] + c[i][1] * f.N[1] + c[i][2] * f.N[2];
 }
 
@@ -467,25 +464,17 @@ double yeohVolume(KN< double > *const &pu, const long &which) {
 // ---- smallest det F ----------------------------------------------------------------
 double minJ(const KN< double > &u) {
   double mn = 1e300;
-  double ue[34], g[kNodes][3], lam[4];
-  Point p;
+  double ue[34], g[kNodes][3], lam[4], F[3][3];
   for (long k = 0; k < model.nt; ++k) {
     gather(k, u, ue);
     for (int q = 0; q < 4; ++q) {
       shape(k, q, g, lam);
-      double F[3][3];
-      for (int i = 0; i < 3; ++i)
-        for (int J = 0; J < 3; ++J) {
-          double s = (i == J);
-          for (int n = 0; n < kNodes; ++n) s += ue[3 * n + i] * g[n][J];
-          F[i][J] = s;
-        }
-      double J = det3(F);
+      deformation(ue, g, F);
+      const double J = det3(F);
       if (std::isnan(J)) return nan("");
       mn = min(mn, J);
     }
   }
-  (void)p;
   return mn;
 }
 
