@@ -125,9 +125,9 @@ class NewtonOptions:
     # symmetric storage and factorisation: exact when every loaded surface is closed (or closed by
     # fixed walls and symmetry planes), as in the cup and the sphere; None: yes unless gas == "none"
     symmetric: bool | None = None
-    # how the volume terms (stress, tangent, pressure) are assembled: "compiled" by cupflow's
-    # plugin cupflow_yeoh, "interpreted" by FreeFEM varfs over quadrature-point fields.  The same
-    # numbers to rounding (tests/test_yeoh_plugin.py); compiled is faster and needs less memory.
+    # how the residual and tangent (stress, pressure, wall terms) are assembled: "compiled" by
+    # cupflow's plugin cupflow_yeoh, "interpreted" by FreeFEM varfs over quadrature-point fields.
+    # The same numbers to rounding (tests/test_yeoh_plugin.py); compiled is faster, less memory.
     assembly: str = "compiled"
 
     def check(self) -> None:

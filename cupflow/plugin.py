@@ -8,9 +8,10 @@ Newton loop (solver ``mumps-keep``) and for out-of-core factors (``mumps-ooc``:
 the factors go to disk in the work folder, so a worker's resident memory
 stays about half the in-core peak).
 
-``cupflow_yeoh``: the volume terms of the hyperelastic Newton loop (the Yeoh
-stress, its tangent, the P2/P1 pressure terms) assembled in C++ instead of by
-an interpreted varf over quadrature-point fields (the hyperelastic default,
+``cupflow_yeoh``: the hyperelastic Newton loop's residual and tangent (the
+Yeoh stress and its tangent, the P2/P1 pressure terms, the follower pressures
+on the walls, Boyle's row and column) assembled in C++ instead of by
+interpreted varfs over quadrature-point fields (the hyperelastic default,
 ``NewtonOptions.assembly = "compiled"``).
 
 The plugins are compiled once per set of sources and FreeFEM version with

@@ -173,10 +173,11 @@ def run_freefem(
             time.sleep(0.02)
     code = os.waitstatus_to_exitcode(status)
     proc.returncode = code  # reaped here: keep Popen from waiting again
+    peak_kb = hwm_kb or usage.ru_maxrss
     return Run(
         returncode=code,
         seconds=time.perf_counter() - t0,
-        peak_memory_MB=(hwm_kb or usage.ru_maxrss) / 1024.0 if (hwm_kb or usage.ru_maxrss) else None,
+        peak_memory_MB=peak_kb / 1024.0 if peak_kb else None,
         log_path=log_path,
         timed_out=timed_out,
     )
