@@ -3,12 +3,14 @@ factorisations, peak memory, F.
 
     PYTHONPATH=. python benchmarks/solvers.py [--preset design1] [--fidelity hyperelastic]
         [--sizes 2:1:0.5] [--solvers mumps,mumps-keep,mumps-ooc]
-        [--assemblies compiled,interpreted]
+        [--assemblies compiled,interpreted] [--storages plugin,freefem]
 
 The mesh is built once and every solver solves it, so the rows differ only
 in the solver (and the assembly: ``compiled`` is cupflow's plugin
 cupflow_yeoh, ``interpreted`` the FreeFEM varfs over quadrature-point
-fields).  ``max |dF/F|`` is against the first row's F.  Figures go to
+fields; and, compiled, where the tangent lives: ``plugin`` kept and factorised
+by cupflow_yeoh, ``freefem`` handed to FreeFEM's matrix and solver).
+``max |dF/F|`` is against the first row's F.  Figures go to
 docs/performance.md.
 """
 
@@ -22,7 +24,7 @@ import time
 from pathlib import Path
 
 from cupflow import PRESETS
-from cupflow.hyperelastic import ASSEMBLIES, NewtonOptions, solve_hyperelastic_mesh
+from cupflow.hyperelastic import ASSEMBLIES, TANGENT_STORAGES, NewtonOptions, solve_hyperelastic_mesh
 from cupflow.mesh import build_cup_mesh
 from cupflow.result import SOLVERS, Fidelity
 from cupflow.solve import solve_mesh
@@ -36,6 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--solvers", default="mumps,mumps-keep,mumps-ooc")
     ap.add_argument("--loads", default="2,9,16")
     ap.add_argument("--assemblies", default="compiled", help="hyperelastic assemblies, comma-separated")
+    ap.add_argument("--storages", default="plugin", help="where the compiled tangent lives, comma-separated")
     args = ap.parse_args(argv)
     solvers = args.solvers.split(",")
     for s in solvers:
@@ -45,8 +48,13 @@ def main(argv: list[str] | None = None) -> int:
     for a in assemblies:
         if a not in ASSEMBLIES:
             ap.error(f"assembly {a!r} is unknown; pick from {', '.join(ASSEMBLIES)}")
+    storages = args.storages.split(",")
+    for st in storages:
+        if st not in TANGENT_STORAGES:
+            ap.error(f"tangent storage {st!r} is unknown; pick from {', '.join(TANGENT_STORAGES)}")
+    variants = [(a, st) for a in assemblies for st in (storages if a == "compiled" else storages[:1])]
     if args.fidelity == "linear":
-        assemblies = assemblies[:1]
+        variants = variants[:1]
     h, hc, he = (float(v) for v in args.sizes.split(":"))
     loads = [float(v) for v in args.loads.split(",")]
     design = PRESETS[args.preset]
@@ -55,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         info = build_cup_mesh(design, mesh, h=h, h_channel=hc, h_edge=he)
         print(f"{args.preset}, {args.fidelity}, mesh {args.sizes} mm: {info.nodes} nodes, {info.tetrahedra} tetrahedra")
         ref: list[float] | None = None
-        for s, asm in ((s, a) for s in solvers for a in assemblies):
+        for s, (asm, st) in ((s, v) for s in solvers for v in variants):
             fid = Fidelity(name=args.fidelity, mesh_size=h, channel_size=hc, edge_size=he, solver=s)
             t0 = time.perf_counter()
             if args.fidelity == "hyperelastic":
@@ -64,9 +72,9 @@ def main(argv: list[str] | None = None) -> int:
                     loads,
                     design.V0,
                     design.A,
-                    workdir=Path(tmp) / f"{s}-{asm}",
+                    workdir=Path(tmp) / f"{s}-{asm}-{st}",
                     fidelity=fid,
-                    options=NewtonOptions(assembly=asm),
+                    options=NewtonOptions(assembly=asm, tangent_storage=st),
                 )
             else:
                 rep = solve_mesh(mesh, loads, V0=design.V0, area=design.A, fidelity=fid, workdir=Path(tmp) / s)
@@ -77,10 +85,12 @@ def main(argv: list[str] | None = None) -> int:
             t = rep.timings
             factor = t.get("factor_s", float("nan"))
             extra = f", {t['tangents']:.0f} tangents, {t['broyden_steps']:.0f} Broyden steps" if "tangents" in t else ""
-            label = s if args.fidelity == "linear" else f"{s} {asm}"
+            if t.get("solver_fallbacks"):
+                extra += f", {t['solver_fallbacks']:.0f} double fallbacks"
+            label = s if args.fidelity == "linear" else f"{s} {asm}" + (f" {st}" if asm == "compiled" else "")
             asm_s = f"assembly {t['assembly_s'] + t.get('qfields_s', 0.0):6.1f} s  " if "assembly_s" in t else ""
             print(
-                f"  {label:23s} {rep.mesh.get('unknowns', 0):>8} unknowns  wall {wall:7.1f} s  {asm_s}"
+                f"  {label:32s} {rep.mesh.get('unknowns', 0):>8} unknowns  wall {wall:7.1f} s  {asm_s}"
                 f"factor+solves {factor:6.1f} s  peak {(rep.peak_memory_MB or 0) / 1024:5.2f} GB{extra}  "
                 f"F = {', '.join(f'{v:.6f}' for v in F)} N  max |dF/F| {dev:.1e}",
                 flush=True,

@@ -129,6 +129,12 @@ class NewtonOptions:
     # cupflow's plugin cupflow_yeoh, "interpreted" by FreeFEM varfs over quadrature-point fields.
     # The same numbers to rounding (tests/test_yeoh_plugin.py); compiled is faster, less memory.
     assembly: str = "compiled"
+    # where the compiled assembly's tangent lives: "plugin" (the default) keeps it in cupflow_yeoh,
+    # which factorises it with MUMPS itself when the solver is one of cupflow_mumps's (mumps-keep,
+    # mumps-ooc, mumps-single): one copy of the matrix instead of three (FreeFEM's, the solver's
+    # and the assembly's); "freefem" hands it to FreeFEM's set(K, solver = ...).  The same
+    # factorisation either way (tests/test_yeoh_plugin.py).
+    tangent_storage: str = "plugin"
 
     def check(self) -> None:
         for name in (
@@ -177,10 +183,16 @@ class NewtonOptions:
             raise RenderError(
                 f"Newton option assembly = {self.assembly!r} is unknown; pick one of {', '.join(ASSEMBLIES)}."
             )
+        if self.tangent_storage not in TANGENT_STORAGES:
+            raise RenderError(
+                f"Newton option tangent_storage = {self.tangent_storage!r} is unknown; "
+                f"pick one of {', '.join(TANGENT_STORAGES)}."
+            )
 
 
 GAS_MODES = ("boyle", "load", "none")
 ASSEMBLIES = ("compiled", "interpreted")
+TANGENT_STORAGES = ("plugin", "freefem")
 
 
 # Index tables the template spells out -----------------------------------------------
@@ -321,6 +333,8 @@ def hyperelastic_context(
         "write_vtu": bool(write_vtu),
         **o,
         "compiled": options.assembly == "compiled",
+        # the plugin keeps the tangent and drives MUMPS (cupflow_mumps.hpp) itself
+        "owned": options.assembly == "compiled" and options.tangent_storage == "plugin" and plugin == "cupflow_mumps",
         # symmetric storage only where the solver takes it: UMFPACK64 given a half matrix
         # returned wrong solutions (every load step inverted an element)
         "sym": solver_sym and ((gas != "none") if options.symmetric is None else options.symmetric),
@@ -624,6 +638,8 @@ def solve_hyperelastic_mesh(
             "qfields_s": rec.timing.get("qfields_s", math.nan),
             "tangents": rec.timing.get("tangents", math.nan),
             "broyden_steps": rec.timing.get("broyden_steps", 0.0),
+            # single-precision solves refactorised in double (the plugin-kept tangent only)
+            "solver_fallbacks": rec.timing.get("solver_fallbacks", 0.0),
             "freefem_s": run.seconds,
             "total_s": time.perf_counter() - t0,
         }

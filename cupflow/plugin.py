@@ -12,7 +12,10 @@ stays about half the in-core peak).
 Yeoh stress and its tangent, the P2/P1 pressure terms, the follower pressures
 on the walls, Boyle's row and column) assembled in C++ instead of by
 interpreted varfs over quadrature-point fields (the hyperelastic default,
-``NewtonOptions.assembly = "compiled"``).
+``NewtonOptions.assembly = "compiled"``).  With one of ``cupflow_mumps``'s
+solvers it also keeps the tangent and factorises it with MUMPS itself
+(``NewtonOptions.tangent_storage = "plugin"``): one copy of the matrix.  Both
+plugins drive MUMPS through ``plugins/cupflow_mumps.hpp``.
 
 The plugins are compiled once per set of sources and FreeFEM version with
 ``ff-c++`` (``libfreefem++-dev``), ``cupflow_mumps`` against Debian's
@@ -61,6 +64,11 @@ def source(name: str = NAME) -> Path:
     raise InstallError(f"the plugin source {name}.cpp is missing from the cupflow package ({here}).")
 
 
+def headers() -> list[Path]:
+    """The headers the plugins share (``plugins/*.hpp``, next to their sources)."""
+    return sorted(source(NAME).parent.glob("*.hpp"))
+
+
 def _ffcpp() -> str:
     found = shutil.which("ff-c++")
     if not found:
@@ -74,7 +82,7 @@ _KEYS: dict[tuple[str, ...], str] = {}
 def _key(ffcpp: str) -> str:
     """Hash of the sources and the compiler's FreeFEM build: a new one of either gets a new
     folder.  Computed once per process and set of files (every solve asks for it)."""
-    files = tuple(str(p) for p in (*(source(n) for n in NAMES), Path(ffcpp).resolve()))
+    files = tuple(str(p) for p in (*(source(n) for n in NAMES), *headers(), Path(ffcpp).resolve()))
     if files not in _KEYS:
         h = hashlib.sha256()
         for f in files:
@@ -141,8 +149,10 @@ def _build(name: str, ffcpp: str, folder: Path) -> None:
     so = folder / f"{name}.so"
     with tempfile.TemporaryDirectory(dir=folder) as tmp:
         shutil.copy2(source(name), Path(tmp) / f"{name}.cpp")
-        extra = [f"-I{MUMPS_INCLUDE}", *MUMPS_LIBS] if name == NAME else []
-        cmd = [ffcpp, f"{name}.cpp", *extra]
+        for header in headers():
+            shutil.copy2(header, Path(tmp) / header.name)
+        # both drive MUMPS (cupflow_mumps.hpp)
+        cmd = [ffcpp, f"{name}.cpp", f"-I{MUMPS_INCLUDE}", *MUMPS_LIBS]
         try:
             run = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=_BUILD_TIMEOUT_S)
         except (OSError, subprocess.TimeoutExpired) as err:

@@ -44,6 +44,7 @@ KNOWN_NAMES = frozenset(
         "mumps-keep",
         "mumps-ooc",
         "mumps-single",
+        "mumps-single-ooc",
         "umfpack64",
     }
 )
@@ -58,6 +59,7 @@ SOLVER_PLUGINS: dict[str, tuple[str, bool]] = {
     "mumps-keep": ("cupflow_mumps", True),
     "mumps-ooc": ("cupflow_mumps", True),
     "mumps-single": ("cupflow_mumps", True),
+    "mumps-single-ooc": ("cupflow_mumps", True),
     "umfpack64": ("UMFPACK64", False),
 }
 
@@ -70,6 +72,7 @@ SOLVER_LPARAMS: dict[str, tuple[int, ...]] = {
     "mumps-keep": (-1, 1, 0, 1),
     "mumps-ooc": (-1, 1, 0, 1, 22, 1),
     "mumps-single": (-1, 1, 0, 1, -3, 1),
+    "mumps-single-ooc": (-1, 1, 0, 1, 22, 1, -3, 1),
 }
 
 #: File names inside a work folder that the scripts read and write.

@@ -15,7 +15,7 @@ from cupflow.errors import DesignError
 
 FIDELITIES = ("linear", "hyperelastic")
 ELEMENTS = ("p2p1", "p2")  # Taylor-Hood mixed u-p (default), plain P2 displacement
-SOLVERS = ("mumps", "mumps-keep", "mumps-ooc", "mumps-single", "umfpack64")
+SOLVERS = ("mumps", "mumps-keep", "mumps-ooc", "mumps-single", "mumps-single-ooc", "umfpack64")
 #: Volume quadrature of the linear stiffness: FreeFEM's default rule, or the
 #: 4-point rule exact for degree 2 ("exact": the P2/P1 and P2 stiffness with
 #: piecewise-constant moduli on straight tetrahedra is a degree-2 polynomial, so

@@ -16,8 +16,19 @@
 //                                                   //      + pin int_channel m.v + dPc int_chamber m.v
 //   yeohTangent(u[], K, [pin, dPc]);                // K += their tangent, in place
 //   yeohChamber(u[], b, c);                         // Boyle's column and row (chamber walls)
-//   real V = yeohVolume(u[], which);                // -int (z + u3) m3, channel (0) or chamber (1)
+//   real V = yeohVolume(u[], which);                // -int (z + u3) m3, channel (0) or chamber (1);
+//                                                   // 2: the chamber's -1/3 int (X + u).m (a check)
 //   yeohState(u[], out);                            // F and P at element 0, point 0 (18 values)
+//
+// and the tangent kept here and factorised with sequential MUMPS (cupflow_mumps.hpp), so the
+// matrix exists once, with no FreeFEM matrix and no solver's copy of it:
+//
+//   yeohSolver(mask, lparams, [tgv, sym, verbosity]); // once: Dirichlet mask, cupflow_mumps's lparams
+//   yeohAssemble(u[], [pin, dPc]);                    // the tangent at u, tgv on the masked diagonal
+//   yeohFactor(u[]);                                  // 0, or 1 after a failed factorisation
+//   yeohSolve(b, x);                                  // x = K^-1 b (NaN after a failure)
+//   yeohMul(x, y);                                    // y = K x
+//   yeohFallbacks(0);                                 // single-precision stalls solved in double
 //
 // Setup data, built by the template: el holds each tetrahedron's 10 P2 degrees
 // of freedom (fespace P2, Vs(k, i)); xyz their nodes' coordinates (x block,
@@ -35,13 +46,13 @@
 //            + 4/9 I1 t_iJ t_kL + 2/3 I1 t_iL t_kJ] + pv (c_iJ c_kL - c_iL c_kJ) / J
 //            (+ kappa s c_iJ c_kL for P2).
 //
-// The matrix passed to yeohTangent holds the Dirichlet terms (a varf on the
+// The matrix passed to yeohTangent (the FreeFEM-matrix path) holds the Dirichlet terms (a varf on the
 // same unknowns, symmetric storage or not); the element and wall terms are
 // added to it on a pattern built once, and the matrix keeps its storage kind
 // (the lower triangle when symmetric, as FreeFEM's varfs store it).  Wrong
 // sizes or a mesh that does not match the data stop the script (exit 1).
 
-//ff-c++-LIBRARY-dep:
+//ff-c++-LIBRARY-dep: mumps_seq blas libseq fc pthread
 //ff-c++-cpp-dep:
 
 #include <algorithm>
@@ -53,6 +64,7 @@ using namespace std;
 
 #include "ff++.hpp"
 #include "AFunction_ext.hpp"
+#include "cupflow_mumps.hpp"
 
 namespace {
 
@@ -61,11 +73,7 @@ const int kEdge[6][2] = {{0, 1}, {0, 2}, {0, 3}, {1, 2}, {1, 3}, {2, 3}};
 // FreeFEM's QuadratureFormular_Tet_2: point q has barycentric coordinate qa at vertex (q + 1) % 4
 const double kQa = 0.58541019662496845446137605030968, kQb = 0.138196601125010515179541316563436;
 
-void refuse(const char *why) {
-  cout << "cupflow_yeoh: " << why << endl;
-  cerr << "cupflow_yeoh: " << why << endl;
-  exit(1);
-}
+void refuse(const char *why) { cupflow::refuse("cupflow_yeoh", why); }
 
 struct Model {
   bool ready = false, mixed = false;
@@ -75,7 +83,7 @@ struct Model {
   vector< int > dof;           // nt * nd unknowns: node n component c at 3 n + c, pressures at 30 + a
   vector< double > grad;       // nt * 12: grad lambda_a, a = 0..3
   vector< double > vol, scale;
-  vector< double > zv;          // nt * 4: the vertices' z (the chamber volume's z-form)
+  vector< double > xv;          // nt * 12: the vertices' coordinates (the cavities' volumes)
   double C1 = 0, C2 = 0, C3 = 0, kappa = 1;
   // the loaded walls: boundary triangles of the channel (0) and chamber (1) labels
   struct Face {
@@ -85,8 +93,9 @@ struct Model {
   };
   vector< Face > faces;
   bool walls = false;
-  // the volume pattern (rows' sorted columns; lower triangle when half)
-  int patternHalf = -1;
+  // the volume pattern (rows' sorted columns; lower triangle when half), columns numbered from
+  // colBase (1 for the tangent kept here: MUMPS reads them as they are)
+  int patternHalf = -1, colBase = 0;
   vector< int > rowp, cols;
 };
 Model model;
@@ -196,12 +205,15 @@ void tangentAt(long k, const Point &p, double A[9][9]) {
         }
 }
 
-inline double zVertex(long k, int a) { return model.zv[4 * k + a]; }
+inline double xVertex(long k, int a, int c) { return model.xv[12 * k + 3 * a + c]; }
+inline double zVertex(long k, int a) { return xVertex(k, a, 2); }
 
 void gather(long k, const KN< double > &u, double *ue) {
   const int *dk = &model.dof[model.nd * k];
   for (int m = 0; m < model.nd; ++m) ue[m] = u[dk[m]];
 }
+
+void resetDirect( );
 
 void needReady(const KN< double > &u) {
   if (!model.ready) refuse("yeohSetup must come first.");
@@ -234,14 +246,16 @@ double yeohSetup(const Mesh3 *const &pTh, KN< long > *const &el, KN< double > *c
   m.dof.resize(m.nd * nt);
   m.grad.resize(12 * nt);
   m.vol.resize(nt);
-  m.zv.resize(4 * nt);
+  m.xv.resize(12 * nt);
   m.scale.assign(&(*scale)[0], &(*scale)[0] + nt);
   for (long k = 0; k < nt; ++k) {
     const Mesh3::Element &K = Th[k];
     R3 P[4];
     for (int a = 0; a < 4; ++a) {
       P[a] = K[a];
-      m.zv[4 * k + a] = P[a].z;
+      m.xv[12 * k + 3 * a] = P[a].x;
+      m.xv[12 * k + 3 * a + 1] = P[a].y;
+      m.xv[12 * k + 3 * a + 2] = P[a].z;
     }
     double h = 0;
     for (int e = 0; e < 6; ++e) h = max(h, (P[kEdge[e][1]] - P[kEdge[e][0]]).norme( ));
@@ -297,6 +311,7 @@ double yeohSetup(const Mesh3 *const &pTh, KN< long > *const &el, KN< double > *c
     }
   m.ready = true;
   model = m;
+  resetDirect( );    // a kept tangent belonged to the previous mesh
   return double(nt);
 }
 
@@ -441,21 +456,28 @@ double yeohChamber(KN< double > *const &pu, KN< double > *const &pb, KN< double 
 }
 
 // -int (z + u3) m3 over the channel (which = 0) or the chamber (1)
+// which 0: the channel, 1: the chamber, -int (z + u3) m3 (the z-form); 2: the chamber by the
+// full form -1/3 int (X + u).m, equal to the z-form when its walls are closed (a check)
 double yeohVolume(KN< double > *const &pu, const long &which) {
   const KN< double > &u = *pu;
   needReady(u);
   if (!model.walls) refuse("yeohWalls must come before yeohVolume.");
+  if (which < 0 || which > 2) refuse("yeohVolume's wall is 0 (channel), 1 (chamber) or 2 (chamber, full form).");
+  const bool full = which == 2;
   const double *wq = faceWeights( );
   double ue[34], g[kNodes][3], phi[kNodes], F[3][3], m[3], v = 0.;
   for (const Model::Face &f : model.faces) {
-    if (f.which != which) continue;
+    if (f.which != (full ? 1 : which)) continue;
     gather(f.k, u, ue);
     for (int q = 0; q < 7; ++q) {
       faceState(f, q, ue, g, phi, F, m);
-      double z = 0., u3 = 0.;
-      for (int a = 0; a < 4; ++a) z += f.lam[q][a] * zVertex(f.k, a);
-      for (int n = 0; n < kNodes; ++n) u3 += phi[n] * ue[3 * n + 2];
-      v -= wq[q] * f.area * (z + u3) * m[2];
+      double xu[3] = {0., 0., 0.};    // X + u at the point
+      for (int c = full ? 0 : 2; c < 3; ++c) {
+        for (int a = 0; a < 4; ++a) xu[c] += f.lam[q][a] * xVertex(f.k, a, c);
+        for (int n = 0; n < kNodes; ++n) xu[c] += phi[n] * ue[3 * n + c];
+      }
+      const double flux = full ? (xu[0] * m[0] + xu[1] * m[1] + xu[2] * m[2]) / 3. : xu[2] * m[2];
+      v -= wq[q] * f.area * flux;
     }
   }
   return v;
@@ -524,7 +546,7 @@ double yeohResidual(KN< double > *const &pu, KN< double > *const &pR, KN< double
 }
 
 // ---- tangent -------------------------------------------------------------------------
-void buildPattern(int half) {
+void buildPattern(int half, int base) {
   const long nU = model.nU, nt = model.nt;
   const int nd = model.nd;
   // unknown -> elements
@@ -551,16 +573,19 @@ void buildPattern(int half) {
     }
     if (mark[r] != r) row.push_back(int(r));    // a diagonal in every row (an unknown on no element)
     sort(row.begin( ), row.end( ));
-    model.cols.insert(model.cols.end( ), row.begin( ), row.end( ));
+    for (int c : row) model.cols.push_back(c + base);
     model.rowp[r + 1] = int(model.cols.size( ));
   }
+  model.cols.shrink_to_fit( );
   model.patternHalf = half;
+  model.colBase = base;
 }
 
 inline long where(int r, int c) {
   const int *b = &model.cols[model.rowp[r]], *e = &model.cols[model.rowp[r + 1]];
-  const int *f = lower_bound(b, e, c);
-  if (f == e || *f != c) return -1;
+  const int cb = c + model.colBase;
+  const int *f = lower_bound(b, e, cb);
+  if (f == e || *f != cb) return -1;
   return long(f - &model.cols[0]);
 }
 
@@ -623,26 +648,8 @@ void wallTangent(const KN< double > &u, vector< double > &val, int half, const d
   }
 }
 
-double yeohTangent(KN< double > *const &pu, Matrice_Creuse< double > *const &pK, KN< double > *const &loads) {
-  const KN< double > &u = *pu;
-  needReady(u);
-  double pw[2];
-  loadsOf(*loads, pw);
-  HashMatrix< int, double > *hm = pK->pHM( );
-  if (!hm) refuse("the matrix must be assembled (a varf on the unknowns) before yeohTangent.");
-  if (hm->n != model.nU || hm->m != model.nU) refuse("the matrix does not have the setup's size.");
-  const int half = hm->half ? 1 : 0;
-  if (model.patternHalf != half) buildPattern(half);
-  const long nnz = long(model.cols.size( ));
-  vector< double > val(nnz, 0.);
-  // the varf's terms (walls, Dirichlet diagonals)
-  for (size_t q = 0; q < hm->nnz; ++q) {
-    int r = hm->i[q], c = hm->j[q];
-    if (half && c > r) swap(r, c);
-    long at = where(r, c);
-    if (at < 0) refuse("the matrix couples unknowns of no common tetrahedron.");
-    val[at] += hm->aij[q];
-  }
+// Add the volume and wall tangent at u into val (the pattern's values).
+void assembleTangent(const KN< double > &u, const double pw[2], int half, vector< double > &val) {
   const int nd = model.nd;
   double ue[34], g[kNodes][3], lam[4], A[9][9], H[kNodes][9][3], ke[34][34];
   Point p;
@@ -691,11 +698,199 @@ double yeohTangent(KN< double > *const &pu, Matrice_Creuse< double > *const &pK,
     scatter(&model.dof[nd * k], nd, &ke[0][0], 34, half, val);
   }
   wallTangent(u, val, half, pw);
+}
+
+double yeohTangent(KN< double > *const &pu, Matrice_Creuse< double > *const &pK, KN< double > *const &loads) {
+  const KN< double > &u = *pu;
+  needReady(u);
+  double pw[2];
+  loadsOf(*loads, pw);
+  HashMatrix< int, double > *hm = pK->pHM( );
+  if (!hm) refuse("the matrix must be assembled (a varf on the unknowns) before yeohTangent.");
+  if (hm->n != model.nU || hm->m != model.nU) refuse("the matrix does not have the setup's size.");
+  const int half = hm->half ? 1 : 0;
+  if (model.patternHalf != half || model.colBase != 0) buildPattern(half, 0);
+  const long nnz = long(model.cols.size( ));
+  vector< double > val(nnz, 0.);
+  // the varf's terms (walls, Dirichlet diagonals)
+  for (size_t q = 0; q < hm->nnz; ++q) {
+    int r = hm->i[q], c = hm->j[q];
+    if (half && c > r) swap(r, c);
+    long at = where(r, c);
+    if (at < 0) refuse("the matrix couples unknowns of no common tetrahedron.");
+    val[at] += hm->aij[q];
+  }
+  assembleTangent(u, pw, half, val);
   hm->set(int(model.nU), int(model.nU), half, size_t(nnz), model.rowp.data( ), model.cols.data( ), val.data( ), 0, 1);
   // the entries are in row order with sorted columns: no sort before the solver's CSR form
   hm->state = HashMatrix< int, double >::sorted_ij;
   return 0.;
 }
+
+// ---- the tangent kept here, factorised by MUMPS ---------------------------------------
+// The pattern (rows, 1-based columns), the values and MUMPS's factors are the only copies of
+// the matrix (single precision adds a float copy of the values).  The pattern is the mesh's, so
+// MUMPS analyses it once.  With single-precision factors ([-3, 1]) a solve whose refinement stalls (residual above
+// 1e-8 |b|) factorises the same tangent in double and solves again: a stall costs time, never
+// an answer.
+const char *const kWho = "cupflow_yeoh";
+
+struct Direct {
+  bool ready = false;
+  int half = 1;
+  double tgv = 1e30;
+  cupflow::Controls ctl;
+  vector< int > fixed;    // unknowns with tgv on their diagonal
+  vector< int > irn;      // each entry's 1-based row (model.cols holds the 1-based columns)
+  vector< double > val;
+  cupflow::Instance *d = nullptr;     // double factors
+  cupflow::SInstance *s = nullptr;    // single factors
+  bool useDouble = false;             // the current tangent's double factors are made
+  bool failed = false;
+  long fallbacks = 0;
+  ~Direct( ) { release( ); }
+  void release( ) {
+    delete d;
+    delete s;
+    d = nullptr;
+    s = nullptr;
+  }
+};
+Direct direct;
+
+void resetDirect( ) {
+  direct.release( );
+  direct.ready = false;
+}
+
+void needDirect(const KN< double > &u) {
+  needReady(u);
+  if (!direct.ready) refuse("yeohSolver must come before yeohAssemble, yeohFactor, yeohSolve and yeohMul.");
+}
+
+double yeohSolver(KN< double > *const &mask, KN< long > *const &lparams, KN< double > *const &opts) {
+  if (!model.ready) refuse("yeohSetup must come first.");
+  if (mask->N( ) != model.nU) refuse("the Dirichlet mask must hold one value per unknown.");
+  if (opts->N( ) != 3) refuse("yeohSolver's options are [tgv, sym, verbosity].");
+  direct.release( );
+  direct.tgv = (*opts)[0];
+  if (!(direct.tgv > 0)) refuse("tgv must be positive.");
+  direct.half = (*opts)[1] != 0;
+  const long nl = lparams->N( );
+  direct.ctl = cupflow::Controls(nl ? &(*lparams)[0] : nullptr, nl, nullptr, 0, lround((*opts)[2]), kWho);
+  direct.fixed.clear( );
+  for (long i = 0; i < model.nU; ++i)
+    if ((*mask)[i] != 0) direct.fixed.push_back(int(i));
+  buildPattern(direct.half, 1);
+  const long nnz = long(model.cols.size( ));
+  direct.irn.resize(nnz);
+  for (long r = 0; r < model.nU; ++r)
+    for (int k = model.rowp[r]; k < model.rowp[r + 1]; ++k) direct.irn[k] = int(r + 1);
+  direct.val.assign(nnz, 0.);
+  direct.failed = false;
+  direct.fallbacks = 0;
+  direct.ready = true;
+  return double(nnz);
+}
+
+double yeohAssemble(KN< double > *const &pu, KN< double > *const &loads) {
+  needDirect(*pu);
+  double pw[2];
+  loadsOf(*loads, pw);
+  fill(direct.val.begin( ), direct.val.end( ), 0.);
+  assembleTangent(*pu, pw, direct.half, direct.val);
+  for (int i : direct.fixed) direct.val[whereOrStop(i, i)] += direct.tgv;
+  return 0.;
+}
+
+template< class I >
+I *instance(I *&in) {
+  if (!in) {
+    in = new I(direct.half ? direct.ctl.symmode : 0);
+    in->pattern(int(model.nU), long(model.cols.size( )), direct.irn.data( ), model.cols.data( ));
+  }
+  return in;
+}
+
+// factorise the current values in double (the default, or a single-precision stall's fallback)
+bool factorDouble( ) {
+  cupflow::Instance *in = instance(direct.d);
+  in->id.a = direct.val.data( );
+  direct.useDouble = in->analyse(direct.ctl, kWho) && in->factor(direct.ctl, kWho, false);
+  direct.failed = !direct.useDouble;
+  return direct.useDouble;
+}
+
+double yeohFactor(KN< double > *const &pu) {
+  needDirect(*pu);
+  direct.failed = false;
+  direct.useDouble = false;
+  if (!direct.ctl.single) return factorDouble( ) ? 0. : 1.;
+  cupflow::SInstance *in = instance(direct.s);
+  in->af.assign(direct.val.begin( ), direct.val.end( ));
+  in->id.a = in->af.data( );
+  if (in->analyse(direct.ctl, kWho) && in->factor(direct.ctl, kWho, true)) return 0.;
+  cout << kWho << ": the single-precision factorisation failed: factorising in double" << endl;
+  direct.fallbacks++;
+  return factorDouble( ) ? 0. : 1.;
+}
+
+// y = K x on the kept pattern (both triangles when half)
+void multiply(const double *x, double *y) {
+  const long n = model.nU;
+  const int *cols = model.cols.data( );
+  const double *val = direct.val.data( );
+  for (long r = 0; r < n; ++r) y[r] = 0.;
+  for (long r = 0; r < n; ++r) {
+    double yr = 0.;
+    const double xr = x[r];
+    for (int k = model.rowp[r]; k < model.rowp[r + 1]; ++k) {
+      const int c = cols[k] - 1;
+      yr += val[k] * x[c];
+      if (direct.half && c != r) y[c] += val[k] * xr;
+    }
+    y[r] += yr;
+  }
+}
+
+double yeohSolve(KN< double > *const &pb, KN< double > *const &px) {
+  const KN< double > &b = *pb;
+  KN< double > &x = *px;
+  needDirect(b);
+  if (x.N( ) != model.nU) refuse("the solution's array does not have the setup's size.");
+  const long n = model.nU;
+  if (direct.failed) {
+    cupflow::poison(&x[0], n);
+    return 1.;
+  }
+  if (direct.ctl.single && !direct.useDouble) {
+    const double rel =
+        cupflow::refine(*direct.s, int(n), multiply, &x[0], &b[0], false, direct.ctl.maxRefine, direct.ctl.verb, kWho);
+    if (rel >= 0 && rel <= cupflow::kRefineFail) return 0.;
+    cout << kWho << ": single-precision refinement stalled at |r|/|b| = " << rel << ": factorising in double" << endl;
+    direct.fallbacks++;
+    if (!factorDouble( )) {
+      cupflow::poison(&x[0], n);
+      return 1.;
+    }
+  }
+  for (long i = 0; i < n; ++i) x[i] = b[i];
+  if (!cupflow::solveDouble(*direct.d, &x[0], 1, false, kWho)) {
+    direct.failed = true;
+    cupflow::poison(&x[0], n);
+    return 1.;
+  }
+  return 0.;
+}
+
+double yeohMul(KN< double > *const &px, KN< double > *const &py) {
+  needDirect(*px);
+  if (py->N( ) != model.nU) refuse("the product's array does not have the setup's size.");
+  multiply(&(*px)[0], &(*py)[0]);
+  return 0.;
+}
+
+double yeohFallbacks(const long &) { return double(direct.fallbacks); }
 
 // ---- one point's state (the template's stress check) ----------------------------------
 double yeohState(KN< double > *const &pu, KN< double > *const &out) {
@@ -730,5 +925,12 @@ static void Load_Init( ) {
              new OneOperator3_< double, KN< double > *, KN< double > *, KN< double > * >(yeohChamber));
   Global.Add("yeohVolume", "(", new OneOperator2_< double, KN< double > *, long >(yeohVolume));
   Global.Add("yeohState", "(", new OneOperator2_< double, KN< double > *, KN< double > * >(yeohState));
+  Global.Add("yeohSolver", "(",
+             new OneOperator3_< double, KN< double > *, KN< long > *, KN< double > * >(yeohSolver));
+  Global.Add("yeohAssemble", "(", new OneOperator2_< double, KN< double > *, KN< double > * >(yeohAssemble));
+  Global.Add("yeohFactor", "(", new OneOperator1_< double, KN< double > * >(yeohFactor));
+  Global.Add("yeohSolve", "(", new OneOperator2_< double, KN< double > *, KN< double > * >(yeohSolve));
+  Global.Add("yeohMul", "(", new OneOperator2_< double, KN< double > *, KN< double > * >(yeohMul));
+  Global.Add("yeohFallbacks", "(", new OneOperator1_< double, long >(yeohFallbacks));
 }
 LOADFUNC(Load_Init)

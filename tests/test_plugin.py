@@ -149,7 +149,7 @@ def test_ints_filter_refuses_what_is_not_an_integer() -> None:
 def test_linear_mumps_ooc_gives_the_mumps_answer(tmp_path: Path) -> None:
     mesh = build_sphere_octant_mesh(tmp_path / "octant.msh", 5.0, 10.0, 1.0).path
     out = {}
-    for solver in ("mumps", "mumps-ooc", "mumps-single"):
+    for solver in ("mumps", "mumps-ooc", "mumps-single", "mumps-single-ooc"):
         rep = solve_mesh(mesh, [1.0], V0=1e6, area=1.0, fidelity=Fidelity(solver=solver), workdir=tmp_path / solver)
         (r,) = rep.results
         assert r.ok, r.reason
@@ -157,6 +157,7 @@ def test_linear_mumps_ooc_gives_the_mumps_answer(tmp_path: Path) -> None:
         assert not list((tmp_path / solver).glob("cupflow_ooc_*"))
     assert out["mumps-ooc"] == pytest.approx(out["mumps"], rel=1e-10)
     assert out["mumps-single"] == pytest.approx(out["mumps"], rel=1e-8)
+    assert out["mumps-single-ooc"] == pytest.approx(out["mumps"], rel=1e-8)
 
 
 def test_hyperelastic_plugin_solvers_give_the_mumps_answer(tmp_path: Path) -> None:
@@ -172,13 +173,15 @@ def test_hyperelastic_plugin_solvers_give_the_mumps_answer(tmp_path: Path) -> No
             workdir=tmp_path / s,
             fidelity=Fidelity(name="hyperelastic", mesh_size=2.5, solver=s),
         )
-        for s in ("mumps", "mumps-keep", "mumps-ooc", "mumps-single")
+        for s in ("mumps", "mumps-keep", "mumps-ooc", "mumps-single", "mumps-single-ooc")
     }
-    for s in ("mumps-keep", "mumps-ooc", "mumps-single"):
+    for s in ("mumps-keep", "mumps-ooc", "mumps-single", "mumps-single-ooc"):
         for a, b in zip(reps[s].results, reps["mumps"].results, strict=True):
             assert a.ok and b.ok, (a.reason, b.reason)
             assert a.F_N == pytest.approx(b.F_N, rel=1e-8)
         assert reps[s].timings["tangents"] == reps["mumps"].timings["tangents"] > 1
+        # the out-of-core factors' files go when the plugin's MUMPS instances end
+        assert not list((tmp_path / s).glob("cupflow_ooc_*")), s
 
 
 def test_mumps_keep_is_the_hyperelastic_default_and_shares_the_mumps_ids() -> None:

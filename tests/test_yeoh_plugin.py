@@ -52,6 +52,9 @@ def _same(a, b, rel: float = 1e-10) -> None:  # type: ignore[no-untyped-def]
         for name in ("F_N", "dV_mm3", "dP_kPa"):
             assert getattr(rb, name) == pytest.approx(getattr(ra, name), rel=rel, abs=1e-14), name
         assert rb.iterations == ra.iterations and rb.load_steps == ra.load_steps
+        # the chamber's volume by the z-form and by the full form (the plugin's yeohVolume 1 and 2)
+        for name in ("Vchamber", "Vchamber_full"):
+            assert rb.extras[name] == pytest.approx(ra.extras[name], rel=1e-12), name
     assert b.timings["tangents"] == a.timings["tangents"]
     assert b.timings["broyden_steps"] == a.timings["broyden_steps"]
 
@@ -108,6 +111,56 @@ def test_compiled_matrix_suits_every_solver(cup: Path, tmp_path: Path, solver: s
     for a, b in zip(ref.results, other.results, strict=True):
         assert a.ok and b.ok
         assert b.F_N == pytest.approx(a.F_N, rel=1e-8)
+
+
+@pytest.mark.parametrize("solver", ["mumps-keep", "mumps-single"])
+def test_tangent_kept_by_the_plugin_matches_freefem_s_matrix(cup: Path, tmp_path: Path, solver: str) -> None:
+    """The tangent kept and factorised in the plugin (the default) against the same tangent handed
+    to FreeFEM's matrix and cupflow_mumps's set(): the same factorisation, so the same numbers and
+    Newton history; one copy of the matrix instead of three, so less memory."""
+    d = preset("design1")
+    fid = Fidelity(name="hyperelastic", mesh_size=2.5, solver=solver)
+    runs = [
+        solve_hyperelastic_mesh(
+            cup,
+            LOADS,
+            V0=d.V0,
+            area=d.A,
+            workdir=tmp_path / storage,
+            fidelity=fid,
+            options=NewtonOptions(tangent_storage=storage),
+            fd_check=True,
+        )
+        for storage in ("freefem", "plugin")
+    ]
+    ff, own = runs
+    _same(ff, own, rel=1e-12 if solver == "mumps-keep" else 1e-8)
+    assert "yeohSolver" in (tmp_path / "plugin" / "hyperelastic.edp").read_text()
+    assert "set(K" in (tmp_path / "freefem" / "hyperelastic.edp").read_text()
+    # the product K x of the finite-difference check: the plugin's yeohMul against FreeFEM's K*x
+    errs = [e[1] for e in own.record.fdcheck][:4]
+    assert errs == pytest.approx([e[1] for e in ff.record.fdcheck][:4], rel=1e-6)
+    assert own.timings["solver_fallbacks"] == 0
+    assert own.peak_memory_MB < ff.peak_memory_MB
+
+
+def test_single_precision_stall_falls_back_to_double(
+    cup: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """One refinement step cannot reach 1e-8 |b|: every solve stalls, the plugin factorises the
+    same tangent in double and the answers are the double solver's, not NaN."""
+    from cupflow import render
+
+    d = preset("design1")
+    fid = Fidelity(name="hyperelastic", mesh_size=2.5)
+    ref = solve_hyperelastic_mesh(cup, [2.0, 9.0], V0=d.V0, area=d.A, workdir=tmp_path / "ref", fidelity=fid)
+    monkeypatch.setitem(render.SOLVER_LPARAMS, "mumps-single", (-1, 1, 0, 1, -3, 1, -4, 1))
+    stalled = solve_hyperelastic_mesh(
+        cup, [2.0, 9.0], V0=d.V0, area=d.A, workdir=tmp_path / "single", fidelity=replace(fid, solver="mumps-single")
+    )
+    assert stalled.timings["solver_fallbacks"] == stalled.timings["tangents"] > 0
+    assert "factorising in double" in Path(stalled.log_path).read_text()
+    _same(ref, stalled, rel=1e-12)
 
 
 def test_plugin_refuses_data_that_does_not_match_the_mesh(tmp_path: Path) -> None:
