@@ -39,20 +39,35 @@ PRODUCTION: dict[str, dict[str, float | None]] = {
 }
 
 
-#: The sparse solver each fidelity uses unless told otherwise.  The
-#: hyperelastic Newton loop factorises several tangents of one pattern:
-#: cupflow's own MUMPS plugin keeps the analysis between them
-#: (``mumps-keep``): 1-4 % faster than FreeFEM's MUMPS_seq with the same
-#: numbers, and a failed factorisation gives NaN, never a stale solution
-#: (docs/performance.md).  The linear fidelity factorises once, which
-#: MUMPS_seq does as fast.  ``mumps-ooc`` (the plugin with the factors out of
-#: core) takes about half the memory for 17 % more time (hyperelastic; 25 % more
-#: on one linear factorisation): the choice when memory is short.
-DEFAULT_SOLVER = {"linear": "mumps", "hyperelastic": "mumps-keep"}
+#: The sparse solver each fidelity uses unless told otherwise, on a mesh the
+#: caller sized.  Linear: FreeFEM's MUMPS_seq (one factorisation).
+#: Hyperelastic: cupflow's plugins, the tangent kept in cupflow_yeoh with
+#: single-precision factors refined in double (``mumps-single``; a stalled
+#: refinement refactorises in double): as fast as ``mumps-keep`` on the
+#: 2 / 1 / 0.5 mm mesh (40.2 s against 39.4 s on design1) in two thirds of its
+#: memory (0.71 against 1.09 GB), faster at production (docs/performance.md).
+DEFAULT_SOLVER = {"linear": "mumps", "hyperelastic": "mumps-single"}
 
-#: Solvers that factorise exactly as another does (same MUMPS, same controls),
-#: so give the same numbers: a case's id names the one they share.
-SAME_NUMBERS_AS = {"mumps-keep": "mumps", "mumps-ooc": "mumps"}
+#: The solver at the production mesh (the sizes left out): single-precision
+#: factors out of core.  On design3's production mesh (531,309 unknowns) it
+#: keeps a worker under 2 GB at about the in-core time: hyperelastic 293.6 s
+#: and 1.43 GB (in core 289.5 s and 4.27 GB, ``mumps-keep`` 326.0 s and
+#: 6.70 GB), linear 80.4 s and 1.88 GB (MUMPS_seq 126.8 s and 7.27 GB).  On the
+#: coarse meshes out of core costs about 20 % more time, so it is not the
+#: default there.  The factors (about 2.5 GB at production) go to files in
+#: the work folder.
+PRODUCTION_SOLVER = {"linear": "mumps-single-ooc", "hyperelastic": "mumps-single-ooc"}
+
+#: Solvers whose answers are another's, so their cases share its id: the same
+#: factorisation (``mumps-keep``, ``mumps-ooc``), or single-precision factors
+#: refined in double to 1e-12 |b| (F within 1e-8 of MUMPS_seq's in the tests,
+#: 1e-14 on design1 and design3; the Newton tolerance is 1e-7).
+SAME_NUMBERS_AS = {
+    "mumps-keep": "mumps",
+    "mumps-ooc": "mumps",
+    "mumps-single": "mumps",
+    "mumps-single-ooc": "mumps",
+}
 
 
 @dataclass(frozen=True)
@@ -65,7 +80,8 @@ class Fidelity:
     mesh_size: float = None  # type: ignore[assignment]  # element size away from the channel and the edges
     channel_size: float | None = None  # element size on the channel walls (None: mesh_size)
     element: str = "p2p1"
-    solver: str = None  # type: ignore[assignment]  # None: DEFAULT_SOLVER of the fidelity
+    # None: PRODUCTION_SOLVER of the fidelity at the production sizes, else DEFAULT_SOLVER
+    solver: str = None  # type: ignore[assignment]
     edge_size: float | None = None  # element size along the singular edges (None: no edge refinement)
     netgen: bool = True  # optimise the tetrahedra with Netgen after gmsh's own pass (False: gmsh's only, faster)
     quadrature: str = "default"  # linear stiffness: "default" (FreeFEM's rule) or "exact" (degree 2, cheaper)
@@ -73,7 +89,8 @@ class Fidelity:
     def __post_init__(self) -> None:
         if self.name not in FIDELITIES:
             raise DesignError(f"fidelity {self.name!r} is unknown; pick one of {', '.join(FIDELITIES)}.")
-        if self.mesh_size is None:
+        production = self.mesh_size is None
+        if production:
             prod = PRODUCTION[self.name]
             object.__setattr__(self, "mesh_size", prod["mesh_size"])
             if self.channel_size is None:
@@ -83,7 +100,7 @@ class Fidelity:
         if self.element not in ELEMENTS:
             raise DesignError(f"element {self.element!r} is unknown; pick one of {', '.join(ELEMENTS)}.")
         if self.solver is None:
-            object.__setattr__(self, "solver", DEFAULT_SOLVER[self.name])
+            object.__setattr__(self, "solver", (PRODUCTION_SOLVER if production else DEFAULT_SOLVER)[self.name])
         if self.solver not in SOLVERS:
             raise DesignError(f"solver {self.solver!r} is unknown; pick one of {', '.join(SOLVERS)}.")
         if not isinstance(self.netgen, bool):

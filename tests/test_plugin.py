@@ -184,13 +184,18 @@ def test_hyperelastic_plugin_solvers_give_the_mumps_answer(tmp_path: Path) -> No
         assert not list((tmp_path / s).glob("cupflow_ooc_*")), s
 
 
-def test_mumps_keep_is_the_hyperelastic_default_and_shares_the_mumps_ids() -> None:
+def test_solver_defaults_and_the_ids_they_share() -> None:
     from cupflow.design import Substrate
     from cupflow.ids import case_id
 
-    assert Fidelity(name="hyperelastic").solver == "mumps-keep"
-    assert Fidelity().solver == "mumps" and SCREENING.solver == "mumps"
+    # the production sizes (left out): single-precision factors out of core, both fidelities
+    assert Fidelity(name="hyperelastic").solver == Fidelity().solver == "mumps-single-ooc"
+    # a mesh the caller sized: in core
+    assert Fidelity(name="hyperelastic", mesh_size=2.0).solver == "mumps-single"
+    assert Fidelity(mesh_size=2.0).solver == "mumps" and SCREENING.solver == "mumps"
     d, sub = preset("design1"), Substrate()
-    ids = {s: case_id(d, sub, 16.0, Fidelity(solver=s)) for s in ("mumps", "mumps-keep", "mumps-ooc", "umfpack64")}
-    assert ids["mumps-ooc"] == ids["mumps-keep"] == ids["mumps"]  # the same factorisation: files resume across them
+    plugin_solvers = ("mumps-keep", "mumps-ooc", "mumps-single", "mumps-single-ooc")
+    ids = {s: case_id(d, sub, 16.0, Fidelity(solver=s)) for s in ("mumps", *plugin_solvers, "umfpack64")}
+    # the same answers (the same factorisation, or refined to 1e-12 |b|): files resume across them
+    assert {ids[s] for s in plugin_solvers} == {ids["mumps"]}
     assert ids["umfpack64"] != ids["mumps"]

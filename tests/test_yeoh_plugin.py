@@ -35,9 +35,12 @@ def cup(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _pair(mesh: Path, tmp: Path, loads: list[float] = LOADS, **kw):  # type: ignore[no-untyped-def]
-    """The same solve with both assemblies."""
+    """The same solve with both assemblies, with double-precision factors: the Newton histories
+    are compared step by step, which single-precision factors' rounding can shift by an
+    iteration near the tolerance."""
     d = preset("design1")
     newton = kw.pop("newton", {})
+    kw["fidelity"] = replace(kw.pop("fidelity", Fidelity(name="hyperelastic")), solver="mumps-keep")
     return [
         solve_hyperelastic_mesh(
             mesh, loads, V0=d.V0, area=d.A, workdir=tmp / asm, options=NewtonOptions(assembly=asm, **newton), **kw

@@ -80,7 +80,8 @@ def parse_extent(text: str) -> float | None:
     "--solver",
     type=click.Choice(SOLVERS),
     default=None,
-    help="Sparse direct solver [default: mumps for linear, mumps-keep for hyperelastic].",
+    help="Sparse direct solver [default: mumps-single-ooc at the production mesh; on a mesh you size, "
+    "mumps for linear, mumps-single for hyperelastic].",
 )
 @click.option("--substrate", type=click.Choice(["rigid", "soft"]), default="rigid", show_default=True)
 @click.option("--slab-size", type=float, default=120.0, show_default=True, help="Soft slab's side in mm.")

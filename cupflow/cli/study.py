@@ -71,7 +71,7 @@ def study() -> None:
     "--solver",
     type=click.Choice(SOLVERS),
     default=None,
-    help="Sparse direct solver [default: mumps for linear, mumps-keep for hyperelastic].",
+    help="Sparse direct solver [default: mumps for linear, mumps-single for hyperelastic].",
 )
 @click.option(
     "--measure",
