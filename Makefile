@@ -64,7 +64,7 @@ paper-two-stage:  ## all 1008 designs screened (about 20 min), then the top 20 +
 	$(CUPFLOW) results agreement $(OUT)/paper-two-stage.h5
 	$(CUPFLOW) rank $(OUT)/paper-two-stage.h5 --load 16 --top 10 --fidelity hyperelastic
 
-paper-rigid:  ## all 1008 designs x 2, 9, 16 kPa, rigid, linear at the production mesh (about 15 h, 7 GB a worker)
+paper-rigid:  ## all 1008 designs x 2, 9, 16 kPa, rigid, linear at the production mesh (about 12-15 h, under 2 GB a worker)
 	mkdir -p $(OUT)
 	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-rigid.h5 --fidelity linear -j $(JOBS) --timeout 1800
 	$(CUPFLOW) rank $(OUT)/paper-rigid.h5 --load 16 --top 10
