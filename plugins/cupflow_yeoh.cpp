@@ -708,8 +708,10 @@ double yeohTangent(KN< double > *const &pu, Matrice_Creuse< double > *const &pK,
   HashMatrix< int, double > *hm = pK->pHM( );
   if (!hm) refuse("the matrix must be assembled (a varf on the unknowns) before yeohTangent.");
   if (hm->n != model.nU || hm->m != model.nU) refuse("the matrix does not have the setup's size.");
+  // the kept tangent's MUMPS instances point into the pattern: it must not be rebuilt under them
+  if (model.colBase != 0) refuse("the tangent is kept by the plugin (yeohSolver): use yeohAssemble, not yeohTangent.");
   const int half = hm->half ? 1 : 0;
-  if (model.patternHalf != half || model.colBase != 0) buildPattern(half, 0);
+  if (model.patternHalf != half) buildPattern(half, 0);
   const long nnz = long(model.cols.size( ));
   vector< double > val(nnz, 0.);
   // the varf's terms (walls, Dirichlet diagonals)
@@ -867,7 +869,10 @@ double yeohSolve(KN< double > *const &pb, KN< double > *const &px) {
     const double rel =
         cupflow::refine(*direct.s, int(n), multiply, &x[0], &b[0], false, direct.ctl.maxRefine, direct.ctl.verb, kWho);
     if (rel >= 0 && rel <= cupflow::kRefineFail) return 0.;
-    cout << kWho << ": single-precision refinement stalled at |r|/|b| = " << rel << ": factorising in double" << endl;
+    if (rel < 0)
+      cout << kWho << ": the single-precision solve failed: factorising in double" << endl;
+    else
+      cout << kWho << ": single-precision refinement stalled at |r|/|b| = " << rel << ": factorising in double" << endl;
     direct.fallbacks++;
     if (!factorDouble( )) {
       cupflow::poison(&x[0], n);
