@@ -17,7 +17,8 @@
 // [-2, v] prints MUMPS's statistics (v > 2); [-3, 1] factorises in single
 // precision (SMUMPS: half the factors' memory) and refines every solve in
 // double, x += S^-1 (b - A x), while the residual at least halves, to
-// 1e-12 |b| (a final residual above 1e-8 |b| is a failure); [-4, k] caps
+// 1e-12 |b| (a final residual above 1e-8 |b| is a stall: the matrix is
+// then factorised again in double and solved there); [-4, k] caps
 // the refinement at k steps (10).  Useful controls: ICNTL(7) ordering, ICNTL(14) workspace increase
 // (%), ICNTL(22) = 1 out-of-core factors, ICNTL(35) = 2 block low-rank
 // factorisation with CNTL(7) its dropping tolerance, ICNTL(37) compressed
@@ -71,6 +72,8 @@ class CupflowMumps : public VirtualSolver< int, double > {
   HMat &A;
   Instance *inst = nullptr;
   SInstance *sinst = nullptr;
+  Instance *fallback = nullptr;    // double factors of a matrix whose single refinement stalled
+  bool useFallback = false;
   Controls ctl;
   bool failed = false;
   int cs = 0, cn = 0;
@@ -94,6 +97,21 @@ class CupflowMumps : public VirtualSolver< int, double > {
   ~CupflowMumps( ) {
     retire(inst);
     retire(sinst);
+    delete fallback;
+  }
+
+  // a stalled single-precision solve: factorise the same matrix in double and solve there
+  bool factorFallback( ) {
+    if (!fallback) {
+      fallback = new Instance(sinst->id.sym);
+      fallback->irn = sinst->irn;
+      fallback->jcn = sinst->jcn;
+      fallback->pattern(A.n, A.nnz, fallback->irn.data( ), fallback->jcn.data( ));
+    }
+    A.CSR( );
+    fallback->id.a = A.aij;    // CSR order, as irn and jcn
+    useFallback = fallback->analyse(ctl, kWho) && fallback->factor(ctl, kWho, false);
+    return useFallback;
   }
 
   // A failed phase is reported and poisons the solutions (NaN) instead of
@@ -159,6 +177,7 @@ class CupflowMumps : public VirtualSolver< int, double > {
   }
 
   void fac_numeric( ) {
+    useFallback = false;
     if (failed) return;
     A.CSR( );    // the values may have been reassembled since fac_init
     if (ctl.single) {
@@ -179,22 +198,25 @@ class CupflowMumps : public VirtualSolver< int, double > {
         fill(Av, Av + n, 0.);
         A.addMatMul(const_cast< double * >(v), Av, trans != 0);    // (FreeFEM takes it non-const)
       };
-      for (int c = 0; c < N; ++c) {
+      for (int c = 0; c < N && !useFallback; ++c) {
         double *xc = x + c * n;
         const double rel = cupflow::refine(*sinst, int(n), mul, xc, b + c * n, trans != 0, ctl.maxRefine, ctl.verb, kWho);
-        if (rel < 0) {
+        if (rel >= 0 && rel <= cupflow::kRefineFail) continue;
+        if (rel < 0)
+          cout << kWho << ": the single-precision solve failed: factorising in double" << endl;
+        else
+          cout << kWho << ": single-precision refinement stalled at |r|/|b| = " << rel << ": factorising in double"
+               << endl;
+        if (!factorFallback( )) {
           failed = true;
           return cupflow::poison(x, N * n);
         }
-        if (rel > cupflow::kRefineFail) {
-          cout << kWho << ": single-precision refinement stalled at |r|/|b| = " << rel << endl;
-          cupflow::poison(xc, n);
-        }
       }
-      return;
+      if (!useFallback) return;
     }
+    Instance &dbl = useFallback ? *fallback : *inst;
     for (long k = 0; k < N * n; ++k) x[k] = b[k];
-    if (!cupflow::solveDouble(*inst, x, N, trans != 0, kWho)) {
+    if (!cupflow::solveDouble(dbl, x, N, trans != 0, kWho)) {
       failed = true;
       cupflow::poison(x, N * n);
     }

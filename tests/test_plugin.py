@@ -160,6 +160,21 @@ def test_linear_mumps_ooc_gives_the_mumps_answer(tmp_path: Path) -> None:
     assert out["mumps-single-ooc"] == pytest.approx(out["mumps"], rel=1e-8)
 
 
+def test_linear_single_precision_stall_falls_back_to_double(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """One refinement step cannot reach 1e-8 |b|: cupflow_mumps factorises the matrix again in
+    double and the answer is MUMPS_seq's, not NaN."""
+    from cupflow import render
+
+    mesh = build_sphere_octant_mesh(tmp_path / "octant.msh", 5.0, 10.0, 1.0).path
+    ref = solve_mesh(mesh, [1.0], V0=1e6, area=1.0, fidelity=Fidelity(solver="mumps"), workdir=tmp_path / "ref")
+    monkeypatch.setitem(render.SOLVER_LPARAMS, "mumps-single", (-1, 1, 0, 1, -3, 1, -4, 1))
+    rep = solve_mesh(mesh, [1.0], V0=1e6, area=1.0, fidelity=Fidelity(solver="mumps-single"), workdir=tmp_path / "s")
+    (r,), (r0,) = rep.results, ref.results
+    assert r.ok, r.reason
+    assert r.extras["b_mm3_per_kPa"] == pytest.approx(r0.extras["b_mm3_per_kPa"], rel=1e-10)
+    assert "factorising in double" in (tmp_path / "s" / "freefem.log").read_text()
+
+
 def test_hyperelastic_plugin_solvers_give_the_mumps_answer(tmp_path: Path) -> None:
     d = preset("design1")
     mesh = tmp_path / "cup.msh"
