@@ -199,14 +199,7 @@ class CupflowMumps : public VirtualSolver< int, double > {
         A.addMatMul(const_cast< double * >(v), Av, trans != 0);    // (FreeFEM takes it non-const)
       };
       for (int c = 0; c < N && !useFallback; ++c) {
-        double *xc = x + c * n;
-        const double rel = cupflow::refine(*sinst, int(n), mul, xc, b + c * n, trans != 0, ctl.maxRefine, ctl.verb, kWho);
-        if (rel >= 0 && rel <= cupflow::kRefineFail) continue;
-        if (rel < 0)
-          cout << kWho << ": the single-precision solve failed: factorising in double" << endl;
-        else
-          cout << kWho << ": single-precision refinement stalled at |r|/|b| = " << rel << ": factorising in double"
-               << endl;
+        if (cupflow::refined(*sinst, int(n), mul, x + c * n, b + c * n, trans != 0, ctl, kWho)) continue;
         if (!factorFallback( )) {
           failed = true;
           return cupflow::poison(x, N * n);

@@ -215,6 +215,21 @@ double refine(SInstance &in, int n, const Mul &mul, double *x, const double *b, 
   return best / nb;
 }
 
+// refine, and say so when it fell short: true when the residual is below kRefineFail |b|; false
+// (printed: the caller factorises in double) after a stall or a failed solve
+template< class Mul >
+bool refined(SInstance &in, int n, const Mul &mul, double *x, const double *b, bool transpose, const Controls &c,
+             const char *who) {
+  const double rel = refine(in, n, mul, x, b, transpose, c.maxRefine, c.verb, who);
+  if (rel >= 0 && rel <= kRefineFail) return true;
+  if (rel < 0)
+    std::cout << who << ": the single-precision solve failed: factorising in double" << std::endl;
+  else
+    std::cout << who << ": single-precision refinement stalled at |r|/|b| = " << rel << ": factorising in double"
+              << std::endl;
+  return false;
+}
+
 }    // namespace cupflow
 
 #endif

@@ -866,13 +866,7 @@ double yeohSolve(KN< double > *const &pb, KN< double > *const &px) {
     return 1.;
   }
   if (direct.ctl.single && !direct.useDouble) {
-    const double rel =
-        cupflow::refine(*direct.s, int(n), multiply, &x[0], &b[0], false, direct.ctl.maxRefine, direct.ctl.verb, kWho);
-    if (rel >= 0 && rel <= cupflow::kRefineFail) return 0.;
-    if (rel < 0)
-      cout << kWho << ": the single-precision solve failed: factorising in double" << endl;
-    else
-      cout << kWho << ": single-precision refinement stalled at |r|/|b| = " << rel << ": factorising in double" << endl;
+    if (cupflow::refined(*direct.s, int(n), multiply, &x[0], &b[0], false, direct.ctl, kWho)) return 0.;
     direct.fallbacks++;
     if (!factorDouble( )) {
       cupflow::poison(&x[0], n);
