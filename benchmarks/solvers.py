@@ -39,7 +39,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--loads", default="2,9,16")
     ap.add_argument("--assemblies", default="compiled", help="hyperelastic assemblies, comma-separated")
     ap.add_argument("--storages", default="plugin", help="where the compiled tangent lives, comma-separated")
+    ap.add_argument(
+        "--krylov",
+        default="0",
+        help="hyperelastic Newton-Krylov GMRES limits, comma-separated (0: Broyden on each factorisation)",
+    )
+    ap.add_argument("--krylov-refactor", type=int, default=NewtonOptions.krylov_refactor)
+    ap.add_argument("--krylov-eta", type=float, default=NewtonOptions.krylov_eta)
     args = ap.parse_args(argv)
+    krylovs = [int(v) for v in args.krylov.split(",")]
     solvers = args.solvers.split(",")
     for s in solvers:
         if s not in SOLVERS:
@@ -52,7 +60,9 @@ def main(argv: list[str] | None = None) -> int:
     for st in storages:
         if st not in TANGENT_STORAGES:
             ap.error(f"tangent storage {st!r} is unknown; pick from {', '.join(TANGENT_STORAGES)}")
-    variants = [(a, st) for a in assemblies for st in (storages if a == "compiled" else storages[:1])]
+    variants = [
+        (a, st, k) for a in assemblies for st in (storages if a == "compiled" else storages[:1]) for k in krylovs
+    ]
     if args.fidelity == "linear":
         variants = variants[:1]
     h, hc, he = (float(v) for v in args.sizes.split(":"))
@@ -63,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         info = build_cup_mesh(design, mesh, h=h, h_channel=hc, h_edge=he)
         print(f"{args.preset}, {args.fidelity}, mesh {args.sizes} mm: {info.nodes} nodes, {info.tetrahedra} tetrahedra")
         ref: list[float] | None = None
-        for s, (asm, st) in ((s, v) for s in solvers for v in variants):
+        for s, (asm, st, kry) in ((s, v) for s in solvers for v in variants):
             fid = Fidelity(name=args.fidelity, mesh_size=h, channel_size=hc, edge_size=he, solver=s)
             t0 = time.perf_counter()
             if args.fidelity == "hyperelastic":
@@ -72,9 +82,15 @@ def main(argv: list[str] | None = None) -> int:
                     loads,
                     design.V0,
                     design.A,
-                    workdir=Path(tmp) / f"{s}-{asm}-{st}",
+                    workdir=Path(tmp) / f"{s}-{asm}-{st}-{kry}",
                     fidelity=fid,
-                    options=NewtonOptions(assembly=asm, tangent_storage=st),
+                    options=NewtonOptions(
+                        assembly=asm,
+                        tangent_storage=st,
+                        krylov=kry,
+                        krylov_refactor=args.krylov_refactor,
+                        krylov_eta=args.krylov_eta,
+                    ),
                 )
             else:
                 rep = solve_mesh(mesh, loads, V0=design.V0, area=design.A, fidelity=fid, workdir=Path(tmp) / s)
@@ -85,9 +101,14 @@ def main(argv: list[str] | None = None) -> int:
             t = rep.timings
             factor = t.get("factor_s", float("nan"))
             extra = f", {t['tangents']:.0f} tangents, {t['broyden_steps']:.0f} Broyden steps" if "tangents" in t else ""
+            if t.get("precon_solves"):
+                extra += f", {t['factorisations']:.0f} factorisations, {t['precon_solves']:.0f} preconditioner solves"
             if t.get("solver_fallbacks"):
                 extra += f", {t['solver_fallbacks']:.0f} double fallbacks"
             label = s if args.fidelity == "linear" else f"{s} {asm}" + (f" {st}" if asm == "compiled" else "")
+            if kry:
+                label += f" krylov {kry}"
+
             asm_s = f"assembly {t['assembly_s'] + t.get('qfields_s', 0.0):6.1f} s  " if "assembly_s" in t else ""
             print(
                 f"  {label:32s} {rep.mesh.get('unknowns', 0):>8} unknowns  wall {wall:7.1f} s  {asm_s}"

@@ -135,6 +135,16 @@ class NewtonOptions:
     # and the assembly's); "freefem" hands it to FreeFEM's set(K, solver = ...).  The same
     # factorisation either way (tests/test_yeoh_plugin.py).
     tangent_storage: str = "plugin"
+    # Newton-Krylov (the plugin-kept tangent only): > 0 assembles the tangent every iteration
+    # and solves each step by GMRES preconditioned by the last factorisation, with at most this
+    # many iterations (then the tangent is factorised and GMRES rerun); a step that took more
+    # than krylov_refactor iterations factorises at the next one.  GMRES stops when the
+    # preconditioned residual is krylov_eta times its start.  0: Broyden on each factorisation
+    # (the options broyden, broyden_contract, easy_tangents).  None: DEFAULT_KRYLOV where the
+    # tangent is kept in the plugin, 0 elsewhere.
+    krylov: int | None = None
+    krylov_refactor: int = 12
+    krylov_eta: float = 1e-4
 
     def check(self) -> None:
         for name in (
@@ -163,6 +173,15 @@ class NewtonOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1 or v > 10000:
                 raise RenderError(f"Newton option {name} = {v!r} must be an integer from 1 to 10000.")
+        for name, lo in (("krylov", 0), ("krylov_refactor", 1)):
+            v = getattr(self, name)
+            if v is None and name == "krylov":
+                continue
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo or v > 200:
+                raise RenderError(f"Newton option {name} = {v!r} must be an integer from {lo} to 200.")
+        e = self.krylov_eta
+        if isinstance(e, bool) or not isinstance(e, (int, float)) or not (0.0 < e < 1.0):
+            raise RenderError(f"Newton option krylov_eta = {e!r} must lie in (0, 1).")
         if self.dp_min > self.dp_init or self.dp_init > self.dp_max:
             raise RenderError("Newton options need dp_min <= dp_init <= dp_max.")
         if (
@@ -189,6 +208,10 @@ class NewtonOptions:
                 f"pick one of {', '.join(TANGENT_STORAGES)}."
             )
 
+
+#: GMRES iterations a Newton step may take on one factorisation (NewtonOptions.krylov = None
+#: where the tangent is kept in the plugin): docs/performance.md, item 8
+DEFAULT_KRYLOV = 30
 
 GAS_MODES = ("boyle", "load", "none")
 ASSEMBLIES = ("compiled", "interpreted")
@@ -305,6 +328,14 @@ def hyperelastic_context(
         probes_l.append([float(render.num(c)) for c in pr])
     eps_l = [_positive("fd_eps", e) for e in fd_eps]
     plugin, solver_sym = render.SOLVER_PLUGINS[solver]
+    owned = options.assembly == "compiled" and options.tangent_storage == "plugin" and plugin == "cupflow_mumps"
+    krylov = options.krylov if options.krylov is not None else (DEFAULT_KRYLOV if owned else 0)
+    if krylov and not owned:
+        raise RenderError(
+            f"Newton option krylov = {options.krylov} needs the tangent kept in the plugin: assembly "
+            f"'compiled', tangent_storage 'plugin' and one of cupflow_mumps's solvers (got {options.assembly!r}, "
+            f"{options.tangent_storage!r}, solver {solver!r})."
+        )
     o = asdict(options)
     ctx: dict[str, Any] = {
         "mesh_file": render.fname(mesh_file, quote=False),
@@ -334,7 +365,8 @@ def hyperelastic_context(
         **o,
         "compiled": options.assembly == "compiled",
         # the plugin keeps the tangent and drives MUMPS (cupflow_mumps.hpp) itself
-        "owned": options.assembly == "compiled" and options.tangent_storage == "plugin" and plugin == "cupflow_mumps",
+        "owned": owned,
+        "krylov": krylov,
         # symmetric storage only where the solver takes it: UMFPACK64 given a half matrix
         # returned wrong solutions (every load step inverted an element)
         "sym": solver_sym and ((gas != "none") if options.symmetric is None else options.symmetric),
@@ -638,6 +670,9 @@ def solve_hyperelastic_mesh(
             "qfields_s": rec.timing.get("qfields_s", math.nan),
             "tangents": rec.timing.get("tangents", math.nan),
             "broyden_steps": rec.timing.get("broyden_steps", 0.0),
+            # Newton-Krylov only: factorisations (tangents counts the assemblies) and preconditioner solves
+            "factorisations": rec.timing.get("factorisations", rec.timing.get("tangents", math.nan)),
+            "precon_solves": rec.timing.get("precon_solves", 0.0),
             # single-precision solves refactorised in double (the plugin-kept tangent only)
             "solver_fallbacks": rec.timing.get("solver_fallbacks", 0.0),
             "freefem_s": run.seconds,

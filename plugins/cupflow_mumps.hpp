@@ -172,6 +172,21 @@ inline bool solveDouble(Instance &in, double *x, int N, bool transpose, const ch
   return in.ok(who, "solve");
 }
 
+// One single-precision solve, no refinement: x = S^-1 b rounded through float (a
+// preconditioner's application; the Krylov method around it works in double).
+inline bool solveSingleOnce(SInstance &in, int n, const double *b, double *x, const char *who) {
+  std::vector< float > rf(b, b + n);
+  in.icntl(9) = 1;
+  in.id.nrhs = 1;
+  in.id.lrhs = n;
+  in.id.rhs = rf.data( );
+  in.id.job = kJobSolve;
+  call(&in.id);
+  if (!in.ok(who, "solve")) return false;
+  for (int i = 0; i < n; ++i) x[i] = double(rf[i]);
+  return true;
+}
+
 // Single-precision factors, refinement in double: x = S^-1 b in float, then r = b - A x and
 // x += S^-1 r until the residual is below kRefineStop |b| or stops halving.  mul(x, Ax) sets
 // Ax = A x (transposed if asked).  Returns the final |r| / |b| (max norms; 0 for b = 0), or a

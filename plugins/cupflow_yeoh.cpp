@@ -27,6 +27,8 @@
 //   yeohAssemble(u[], [pin, dPc]);                    // the tangent at u, tgv on the masked diagonal
 //   yeohFactor(u[]);                                  // 0, or 1 after a failed factorisation
 //   yeohSolve(b, x);                                  // x = K^-1 b (NaN after a failure)
+//   yeohFactorDouble(u[]);                            // the same in double whatever the controls
+//   yeohPrecon(b, x);                                 // x = M^-1 b, the last factors, no refinement
 //   yeohMul(x, y);                                    // y = K x
 //   yeohFallbacks(0);                                 // single-precision stalls solved in double
 //
@@ -831,9 +833,23 @@ double yeohFactor(KN< double > *const &pu) {
   cupflow::SInstance *in = instance(direct.s);
   in->af.assign(direct.val.begin( ), direct.val.end( ));
   in->id.a = in->af.data( );
-  if (in->analyse(direct.ctl, kWho) && in->factor(direct.ctl, kWho, true)) return 0.;
+  if (in->analyse(direct.ctl, kWho) && in->factor(direct.ctl, kWho, true)) {
+    // a fallback's double factors are stale now: free them (a later fallback analyses again)
+    delete direct.d;
+    direct.d = nullptr;
+    return 0.;
+  }
   cout << kWho << ": the single-precision factorisation failed: factorising in double" << endl;
   direct.fallbacks++;
+  return factorDouble( ) ? 0. : 1.;
+}
+
+// the current values factorised in double whatever the controls: a Krylov solve that fell short
+// on a fresh single-precision factorisation (counted as a fallback); 0, or 1 after a failure
+double yeohFactorDouble(KN< double > *const &pu) {
+  needDirect(*pu);
+  direct.failed = false;
+  if (direct.ctl.single) direct.fallbacks++;
   return factorDouble( ) ? 0. : 1.;
 }
 
@@ -880,6 +896,30 @@ double yeohSolve(KN< double > *const &pb, KN< double > *const &px) {
     return 1.;
   }
   return 0.;
+}
+
+// x = M^-1 b with the last factorisation as it is (single or double, no refinement), whatever
+// tangent yeohAssemble has put in the values since: the preconditioner of a Krylov solve with a
+// newer tangent (MUMPS's solve reads only its factors)
+double yeohPrecon(KN< double > *const &pb, KN< double > *const &px) {
+  const KN< double > &b = *pb;
+  KN< double > &x = *px;
+  needDirect(b);
+  if (x.N( ) != model.nU) refuse("the solution's array does not have the setup's size.");
+  const long n = model.nU;
+  const bool single = direct.ctl.single && !direct.useDouble;
+  if (!(single ? static_cast< void * >(direct.s) : static_cast< void * >(direct.d)))
+    refuse("yeohFactor must come before yeohPrecon.");
+  bool ok = !direct.failed;
+  if (ok && single)
+    ok = cupflow::solveSingleOnce(*direct.s, int(n), &b[0], &x[0], kWho);
+  else if (ok) {
+    for (long i = 0; i < n; ++i) x[i] = b[i];
+    ok = cupflow::solveDouble(*direct.d, &x[0], 1, false, kWho);
+  }
+  if (ok) return 0.;
+  cupflow::poison(&x[0], n);
+  return 1.;
 }
 
 double yeohMul(KN< double > *const &px, KN< double > *const &py) {
@@ -929,6 +969,8 @@ static void Load_Init( ) {
   Global.Add("yeohAssemble", "(", new OneOperator2_< double, KN< double > *, KN< double > * >(yeohAssemble));
   Global.Add("yeohFactor", "(", new OneOperator1_< double, KN< double > * >(yeohFactor));
   Global.Add("yeohSolve", "(", new OneOperator2_< double, KN< double > *, KN< double > * >(yeohSolve));
+  Global.Add("yeohFactorDouble", "(", new OneOperator1_< double, KN< double > * >(yeohFactorDouble));
+  Global.Add("yeohPrecon", "(", new OneOperator2_< double, KN< double > *, KN< double > * >(yeohPrecon));
   Global.Add("yeohMul", "(", new OneOperator2_< double, KN< double > *, KN< double > * >(yeohMul));
   Global.Add("yeohFallbacks", "(", new OneOperator1_< double, long >(yeohFallbacks));
 }

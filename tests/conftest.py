@@ -1,8 +1,11 @@
-"""Shared test fixtures: tiny inline data."""
+"""Shared test fixtures: tiny inline data, and the coarse cup mesh the solver tests share."""
 
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
+
+import pytest
 
 from cupflow import Design, Fidelity, LoadResult, Substrate
 from cupflow.store import case_record
@@ -67,3 +70,14 @@ def two_fidelity_records(linear, hyperelastic, load=16.0, *, failed=()):
         fid = LINEAR if name == "linear" else HYPERELASTIC
         recs.append(case_record(numbered_design(i), Substrate(), fid, load, None, reason="timed out"))
     return recs
+
+
+@pytest.fixture(scope="session")
+def cup25(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """design1 at a uniform 2.5 mm (gmsh): the hyperelastic solver tests' coarse cup."""
+    from cupflow.design import preset
+    from cupflow.mesh import build_cup_mesh
+
+    path = tmp_path_factory.mktemp("cup25") / "cup.msh"
+    build_cup_mesh(preset("design1"), path, h=2.5, h_channel=2.5)
+    return path

@@ -173,7 +173,8 @@ def block(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 #: full Newton with a tight tolerance: the reference the quadratic-convergence tests need
-NEWTON = NewtonOptions(symmetric=True, broyden=0, rtol=1e-9, vtol=1e-11)
+# full Newton: a tangent factorised at every iteration (neither Broyden nor Newton-Krylov)
+NEWTON = NewtonOptions(symmetric=True, broyden=0, krylov=0, rtol=1e-9, vtol=1e-11)
 
 
 def _ratios(seq: list[float], floor: float = 1e-12) -> list[float]:
@@ -367,7 +368,7 @@ def cup_run(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untype
 
 @needs_freefem
 def test_cup_broyden_matches_newton(cup_run, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
-    """The default (Broyden steps on few factorisations) reaches Newton's solution with fewer tangents."""
+    """Broyden steps on few factorisations (krylov = 0) reach Newton's solution with fewer tangents."""
     d, newton = cup_run
     mesh = tmp_path / "cup.msh"
     from cupflow.mesh import build_cup_mesh
@@ -380,6 +381,7 @@ def test_cup_broyden_matches_newton(cup_run, tmp_path: Path) -> None:  # type: i
         area=d.A,
         workdir=tmp_path / "run",
         fidelity=Fidelity(name="hyperelastic", mesh_size=2.5),
+        options=NewtonOptions(krylov=0),
     )
     assert NewtonOptions().broyden > 0
     for a, b in zip(rep.results, newton.results, strict=True):

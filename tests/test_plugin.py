@@ -194,9 +194,15 @@ def test_hyperelastic_plugin_solvers_give_the_mumps_answer(tmp_path: Path) -> No
         for a, b in zip(reps[s].results, reps["mumps"].results, strict=True):
             assert a.ok and b.ok, (a.reason, b.reason)
             assert a.F_N == pytest.approx(b.F_N, rel=1e-8)
-        assert reps[s].timings["tangents"] == reps["mumps"].timings["tangents"] > 1
         # the out-of-core factors' files go when the plugin's MUMPS instances end
         assert not list((tmp_path / s).glob("cupflow_ooc_*")), s
+    # cupflow_mumps's solvers keep the tangent in the plugin: Newton-Krylov on few factorisations
+    # (FreeFEM's MUMPS_seq: Broyden); out of core the same factors, so the same history
+    assert reps["mumps"].timings["precon_solves"] == 0
+    for core, ooc in (("mumps-keep", "mumps-ooc"), ("mumps-single", "mumps-single-ooc")):
+        for key in ("tangents", "factorisations", "precon_solves"):
+            assert reps[ooc].timings[key] == reps[core].timings[key] > 0, (ooc, key)
+        assert reps[core].timings["factorisations"] < reps[core].timings["tangents"]
 
 
 def test_solver_defaults_and_the_ids_they_share() -> None:

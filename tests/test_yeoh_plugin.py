@@ -20,30 +20,34 @@ import pytest
 from cupflow import plugin, tools
 from cupflow.design import Substrate, preset
 from cupflow.hyperelastic import NewtonOptions, solve_hyperelastic_mesh
-from cupflow.mesh import build_cup_mesh, build_soft_mesh
+from cupflow.mesh import build_soft_mesh
 from cupflow.result import Fidelity
 from cupflow.solve import run_freefem
 
 LOADS = [2.0, 9.0, 16.0]
 
 
-@pytest.fixture(scope="module")
-def cup(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("cup") / "cup.msh"
-    build_cup_mesh(preset("design1"), path, h=2.5, h_channel=2.5)
-    return path
+@pytest.fixture
+def cup(cup25: Path) -> Path:
+    return cup25
 
 
 def _pair(mesh: Path, tmp: Path, loads: list[float] = LOADS, **kw):  # type: ignore[no-untyped-def]
-    """The same solve with both assemblies, with double-precision factors: the Newton histories
-    are compared step by step, which single-precision factors' rounding can shift by an
-    iteration near the tolerance."""
+    """The same solve with both assemblies, with double-precision factors and Broyden steps (the
+    interpreted assembly has no Newton-Krylov): the Newton histories are compared step by step,
+    which single-precision factors' rounding can shift by an iteration near the tolerance."""
     d = preset("design1")
     newton = kw.pop("newton", {})
     kw["fidelity"] = replace(kw.pop("fidelity", Fidelity(name="hyperelastic")), solver="mumps-keep")
     return [
         solve_hyperelastic_mesh(
-            mesh, loads, V0=d.V0, area=d.A, workdir=tmp / asm, options=NewtonOptions(assembly=asm, **newton), **kw
+            mesh,
+            loads,
+            V0=d.V0,
+            area=d.A,
+            workdir=tmp / asm,
+            options=NewtonOptions(assembly=asm, krylov=0, **newton),
+            **kw,
         )
         for asm in ("interpreted", "compiled")
     ]
@@ -131,7 +135,7 @@ def test_tangent_kept_by_the_plugin_matches_freefem_s_matrix(cup: Path, tmp_path
             area=d.A,
             workdir=tmp_path / storage,
             fidelity=fid,
-            options=NewtonOptions(tangent_storage=storage),
+            options=NewtonOptions(tangent_storage=storage, krylov=0),
             fd_check=True,
         )
         for storage in ("freefem", "plugin")
@@ -151,15 +155,25 @@ def test_single_precision_stall_falls_back_to_double(
     cup: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """One refinement step cannot reach 1e-8 |b|: every solve stalls, the plugin factorises the
-    same tangent in double and the answers are the double solver's, not NaN."""
+    same tangent in double and the answers are the double solver's, not NaN.  Broyden steps
+    (krylov = 0): Newton-Krylov's fallback is tested in test_newton_krylov.py."""
     from cupflow import render
 
     d = preset("design1")
     fid = Fidelity(name="hyperelastic", mesh_size=2.5)
-    ref = solve_hyperelastic_mesh(cup, [2.0, 9.0], V0=d.V0, area=d.A, workdir=tmp_path / "ref", fidelity=fid)
+    bro = NewtonOptions(krylov=0)
+    ref = solve_hyperelastic_mesh(
+        cup, [2.0, 9.0], V0=d.V0, area=d.A, workdir=tmp_path / "ref", fidelity=fid, options=bro
+    )
     monkeypatch.setitem(render.SOLVER_LPARAMS, "mumps-single", (-1, 1, 0, 1, -3, 1, -4, 1))
     stalled = solve_hyperelastic_mesh(
-        cup, [2.0, 9.0], V0=d.V0, area=d.A, workdir=tmp_path / "single", fidelity=replace(fid, solver="mumps-single")
+        cup,
+        [2.0, 9.0],
+        V0=d.V0,
+        area=d.A,
+        workdir=tmp_path / "single",
+        fidelity=replace(fid, solver="mumps-single"),
+        options=bro,
     )
     assert stalled.timings["solver_fallbacks"] == stalled.timings["tangents"] > 0
     assert "factorising in double" in Path(stalled.log_path).read_text()

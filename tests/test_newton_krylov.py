@@ -1,0 +1,111 @@
+"""Newton-Krylov (``NewtonOptions.krylov``): the true tangent at every iteration, each Newton
+step solved by GMRES preconditioned by an older factorisation.
+
+The reference is full Newton (``krylov = 0, broyden = 0``: a tangent factorised at every
+iteration, each step a direct solve), an independent path through the same equations: both
+converge to the same tolerance, so F, dV and dP must agree to the tolerance's effect (about
+1e-8), while Newton-Krylov factorises far less often.  The analytic checks (the sphere, the
+stretch) run through the default, which is Newton-Krylov where the tangent is kept in the
+plugin (test_hyperelastic.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from cupflow.design import preset
+from cupflow.hyperelastic import DEFAULT_KRYLOV, NewtonOptions, hyperelastic_context, solve_hyperelastic_mesh
+from cupflow.render import RenderError
+from cupflow.result import Fidelity
+
+LOADS = [2.0, 9.0, 16.0]
+
+
+@pytest.fixture
+def cup(cup25: Path) -> Path:
+    return cup25
+
+
+def _solve(mesh: Path, tmp: Path, name: str, solver: str = "mumps-single", **newton):  # type: ignore[no-untyped-def]
+    d = preset("design1")
+    fid = Fidelity(name="hyperelastic", mesh_size=2.5, solver=solver)
+    return solve_hyperelastic_mesh(
+        mesh, LOADS, V0=d.V0, area=d.A, workdir=tmp / name, fidelity=fid, options=NewtonOptions(**newton)
+    )
+
+
+def _agree(ref, other, rel: float) -> None:  # type: ignore[no-untyped-def]
+    for a, b in zip(ref.results, other.results, strict=True):
+        assert a.ok and b.ok, (a.reason, b.reason)
+        for name in ("F_N", "dV_mm3", "dP_kPa"):
+            assert getattr(b, name) == pytest.approx(getattr(a, name), rel=rel), name
+
+
+@pytest.mark.parametrize("solver", ["mumps-keep", "mumps-single"])
+def test_newton_krylov_matches_full_newton(cup: Path, tmp_path: Path, solver: str) -> None:
+    """The same answers as a new factorisation at every iteration, from far fewer factorisations;
+    Newton's convergence kept: no load takes more iterations than full Newton's plus one."""
+    full = _solve(cup, tmp_path, "full", solver, krylov=0, broyden=0)
+    kry = _solve(cup, tmp_path, "krylov", solver, krylov=DEFAULT_KRYLOV)
+    _agree(full, kry, rel=1e-7)
+    assert kry.timings["factorisations"] < full.timings["tangents"] / 2
+    # the tangent is assembled at every iteration; GMRES took at least one iteration on each
+    assert kry.timings["tangents"] > kry.timings["factorisations"]
+    assert kry.timings["precon_solves"] >= kry.timings["tangents"]
+    for a, b in zip(full.results, kry.results, strict=True):
+        assert b.iterations <= a.iterations + 1
+    log = (tmp_path / "krylov" / "result.txt").read_text()
+    assert "krylov " in log and "broyden_revert" not in log
+
+
+def test_gmres_limit_reached_factorises_the_current_tangent(cup: Path, tmp_path: Path) -> None:
+    """GMRES allowed two iterations: on an old factorisation it falls short, the tangent at the
+    iterate is factorised and the step solved again; the answers do not change."""
+    ref = _solve(cup, tmp_path, "ref", krylov=DEFAULT_KRYLOV)
+    short = _solve(cup, tmp_path, "short", krylov=2, krylov_refactor=2)
+    _agree(ref, short, rel=1e-7)
+    assert short.timings["factorisations"] > ref.timings["factorisations"]
+
+
+def test_single_factors_short_of_the_tolerance_fall_back_to_double(cup: Path, tmp_path: Path) -> None:
+    """One GMRES iteration to 1e-9: single-precision factors of the very tangent cannot do it, so
+    every step factorises that tangent in double (counted as fallbacks), and the answers are full
+    Newton's, not failures."""
+    full = _solve(cup, tmp_path, "full", krylov=0, broyden=0)
+    capped = _solve(cup, tmp_path, "capped", krylov=1, krylov_refactor=1, krylov_eta=1e-9)
+    _agree(full, capped, rel=1e-8)
+    assert capped.timings["solver_fallbacks"] == capped.timings["tangents"] > 0
+
+
+def test_broyden_path_stays_available(cup: Path, tmp_path: Path) -> None:
+    """krylov = 0: Broyden steps on each factorisation, the same answers."""
+    ref = _solve(cup, tmp_path, "ref")
+    bro = _solve(cup, tmp_path, "broyden", krylov=0)
+    _agree(ref, bro, rel=1e-7)
+    assert bro.timings["broyden_steps"] > 0
+    assert "factorisations" not in (tmp_path / "broyden" / "result.txt").read_text()
+
+
+def test_krylov_default_only_where_the_tangent_is_kept() -> None:
+    """The default (None) is Newton-Krylov with the plugin-kept tangent and Broyden elsewhere; an
+    explicit Newton-Krylov request the path cannot serve, or a bad tolerance, is refused by name."""
+    d = preset("design1")
+    base = dict(mesh_file="m.msh", result_file="r.txt", loads=[2.0], V0=d.V0)
+    kept = hyperelastic_context(**base, solver="mumps-single")
+    assert kept["owned"] and kept["krylov"] == DEFAULT_KRYLOV
+    ff = hyperelastic_context(**base, solver="mumps")
+    assert not ff["owned"] and ff["krylov"] == 0
+    with pytest.raises(RenderError, match="krylov = 30 needs the tangent kept in the plugin"):
+        hyperelastic_context(**base, solver="mumps", options=NewtonOptions(krylov=30))
+    with pytest.raises(RenderError, match="krylov = 30 needs"):
+        hyperelastic_context(**base, solver="mumps-single", options=NewtonOptions(krylov=30, tangent_storage="freefem"))
+    for bad in (0.0, 1.0, -1e-3, float("nan"), True):
+        with pytest.raises(RenderError, match="krylov_eta"):
+            NewtonOptions(krylov_eta=bad).check()  # type: ignore[arg-type]
+    for bad_k in (-1, 201, 2.5, True):
+        with pytest.raises(RenderError, match="Newton option krylov = "):
+            NewtonOptions(krylov=bad_k).check()  # type: ignore[arg-type]
+    assert replace(NewtonOptions(), krylov=0).krylov == 0
