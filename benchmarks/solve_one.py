@@ -84,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
                     limit_ratio=wall / one if one > 0 else None,
                     tangents=t.get("tangents"),
                     broyden_steps=t.get("broyden_steps"),
+                    factorisations=t.get("factorisations"),
+                    precon_solves=t.get("precon_solves"),
                 )
             if not args.json:
                 r = rows[-1]
@@ -98,7 +100,8 @@ def main(argv: list[str] | None = None) -> int:
                     print(
                         f"{'':8s} limit ratio {r['limit_ratio']:.2f} = total / (mesh {_s(r['mesh_s'])} + one "
                         f"factorisation {_s(r['one_factor_s'])}, linear on {r['linear_unknowns']} unknowns); "
-                        f"tangents {r['tangents']:g}, Broyden steps {r['broyden_steps']:g}",
+                        f"tangents {r['tangents']:g} ({r['factorisations']:g} factorised), Broyden steps "
+                        f"{r['broyden_steps']:g}, preconditioner solves {r['precon_solves']:g}",
                         flush=True,
                     )
     if args.json:
