@@ -367,6 +367,8 @@ def hyperelastic_context(
         # the plugin keeps the tangent and drives MUMPS (cupflow_mumps.hpp) itself
         "owned": owned,
         "krylov": krylov,
+        # single-precision factors (cupflow_mumps's control [-3, 1]): Newton-Krylov's double fallback
+        "single_factors": _single_factors(render.SOLVER_LPARAMS.get(solver, ())),
         # symmetric storage only where the solver takes it: UMFPACK64 given a half matrix
         # returned wrong solutions (every load step inverted an element)
         "sym": solver_sym and ((gas != "none") if options.symmetric is None else options.symmetric),
@@ -374,6 +376,11 @@ def hyperelastic_context(
         **render.substrate_context(slab_factor),
     }
     return ctx
+
+
+def _single_factors(lparams: Sequence[int]) -> bool:
+    """True when cupflow_mumps's (index, value) controls ask for single-precision factors."""
+    return any(i == -3 and v != 0 for i, v in zip(lparams[::2], lparams[1::2], strict=True))
 
 
 def render_hyperelastic(templates: str | os.PathLike[str] | None = None, **kwargs: Any) -> str:

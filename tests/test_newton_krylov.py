@@ -95,7 +95,10 @@ def test_krylov_default_only_where_the_tangent_is_kept() -> None:
     d = preset("design1")
     base = dict(mesh_file="m.msh", result_file="r.txt", loads=[2.0], V0=d.V0)
     kept = hyperelastic_context(**base, solver="mumps-single")
-    assert kept["owned"] and kept["krylov"] == DEFAULT_KRYLOV
+    assert kept["owned"] and kept["krylov"] == DEFAULT_KRYLOV and kept["single_factors"]
+    # the double fallback only where the factors are single
+    assert not hyperelastic_context(**base, solver="mumps-keep")["single_factors"]
+    assert hyperelastic_context(**base, solver="mumps-single-ooc")["single_factors"]
     ff = hyperelastic_context(**base, solver="mumps")
     assert not ff["owned"] and ff["krylov"] == 0
     with pytest.raises(RenderError, match="krylov = 30 needs the tangent kept in the plugin"):
