@@ -24,7 +24,13 @@ import time
 from pathlib import Path
 
 from cupflow import PRESETS
-from cupflow.hyperelastic import ASSEMBLIES, TANGENT_STORAGES, NewtonOptions, solve_hyperelastic_mesh
+from cupflow.hyperelastic import (
+    ASSEMBLIES,
+    KRYLOV_FORCINGS,
+    TANGENT_STORAGES,
+    NewtonOptions,
+    solve_hyperelastic_mesh,
+)
 from cupflow.mesh import build_cup_mesh
 from cupflow.result import SOLVERS, Fidelity
 from cupflow.solve import solve_mesh
@@ -46,8 +52,17 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--krylov-refactor", type=int, default=NewtonOptions.krylov_refactor)
     ap.add_argument("--krylov-eta", type=float, default=NewtonOptions.krylov_eta)
+    ap.add_argument(
+        "--krylov-forcing",
+        default=NewtonOptions.krylov_forcing,
+        help=f"GMRES tolerances per Newton iteration, comma-separated ({', '.join(KRYLOV_FORCINGS)})",
+    )
     args = ap.parse_args(argv)
     krylovs = [int(v) for v in args.krylov.split(",")]
+    forcings = args.krylov_forcing.split(",")
+    for f in forcings:
+        if f not in KRYLOV_FORCINGS:
+            ap.error(f"forcing {f!r} is unknown; pick from {', '.join(KRYLOV_FORCINGS)}")
     solvers = args.solvers.split(",")
     for s in solvers:
         if s not in SOLVERS:
@@ -61,7 +76,11 @@ def main(argv: list[str] | None = None) -> int:
         if st not in TANGENT_STORAGES:
             ap.error(f"tangent storage {st!r} is unknown; pick from {', '.join(TANGENT_STORAGES)}")
     variants = [
-        (a, st, k) for a in assemblies for st in (storages if a == "compiled" else storages[:1]) for k in krylovs
+        (a, st, k, f)
+        for a in assemblies
+        for st in (storages if a == "compiled" else storages[:1])
+        for k in krylovs
+        for f in (forcings if k else forcings[:1])
     ]
     if args.fidelity == "linear":
         variants = variants[:1]
@@ -73,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         info = build_cup_mesh(design, mesh, h=h, h_channel=hc, h_edge=he)
         print(f"{args.preset}, {args.fidelity}, mesh {args.sizes} mm: {info.nodes} nodes, {info.tetrahedra} tetrahedra")
         ref: list[float] | None = None
-        for s, (asm, st, kry) in ((s, v) for s in solvers for v in variants):
+        for s, (asm, st, kry, forcing) in ((s, v) for s in solvers for v in variants):
             fid = Fidelity(name=args.fidelity, mesh_size=h, channel_size=hc, edge_size=he, solver=s)
             t0 = time.perf_counter()
             if args.fidelity == "hyperelastic":
@@ -82,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
                     loads,
                     design.V0,
                     design.A,
-                    workdir=Path(tmp) / f"{s}-{asm}-{st}-{kry}",
+                    workdir=Path(tmp) / f"{s}-{asm}-{st}-{kry}-{forcing}",
                     fidelity=fid,
                     options=NewtonOptions(
                         assembly=asm,
@@ -90,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
                         krylov=kry,
                         krylov_refactor=args.krylov_refactor,
                         krylov_eta=args.krylov_eta,
+                        krylov_forcing=forcing,
                     ),
                 )
             else:
@@ -107,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
                 extra += f", {t['solver_fallbacks']:.0f} double fallbacks"
             label = s if args.fidelity == "linear" else f"{s} {asm}" + (f" {st}" if asm == "compiled" else "")
             if kry:
-                label += f" krylov {kry}"
+                label += f" krylov {kry} {forcing}"
 
             asm_s = f"assembly {t['assembly_s'] + t.get('qfields_s', 0.0):6.1f} s  " if "assembly_s" in t else ""
             print(

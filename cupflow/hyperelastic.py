@@ -145,6 +145,15 @@ class NewtonOptions:
     krylov: int | None = None
     krylov_refactor: int = 12
     krylov_eta: float = 1e-4
+    # GMRES's tolerance per Newton iteration: "fixed" is krylov_eta at every iteration; "ew" (the
+    # default; docs/performance.md, item 9) is Eisenstat and Walker's choice 2, eta_k =
+    # 0.9 (r_k / r_(k-1))^2 with their safeguard, krylov_eta_max at a load step's first
+    # iteration, kept within [krylov_eta_min, krylov_eta_max] and never tighter than
+    # 0.5 rtol / r_k (what reaching rtol needs).  With "ew" the refactorise rule counts the
+    # iterations GMRES would have needed for krylov_eta at the rate it ran.
+    krylov_forcing: str = "ew"
+    krylov_eta_max: float = 1e-2
+    krylov_eta_min: float = 1e-6
 
     def check(self) -> None:
         for name in (
@@ -179,9 +188,20 @@ class NewtonOptions:
                 continue
             if isinstance(v, bool) or not isinstance(v, int) or v < lo or v > 200:
                 raise RenderError(f"Newton option {name} = {v!r} must be an integer from {lo} to 200.")
-        e = self.krylov_eta
-        if isinstance(e, bool) or not isinstance(e, (int, float)) or not (0.0 < e < 1.0):
-            raise RenderError(f"Newton option krylov_eta = {e!r} must lie in (0, 1).")
+        for name in ("krylov_eta", "krylov_eta_max", "krylov_eta_min"):
+            e = getattr(self, name)
+            if isinstance(e, bool) or not isinstance(e, (int, float)) or not (0.0 < e < 1.0):
+                raise RenderError(f"Newton option {name} = {e!r} must lie in (0, 1).")
+        if self.krylov_eta_min > self.krylov_eta_max:
+            raise RenderError(
+                f"Newton options need krylov_eta_min <= krylov_eta_max "
+                f"(got {self.krylov_eta_min!r} > {self.krylov_eta_max!r})."
+            )
+        if self.krylov_forcing not in KRYLOV_FORCINGS:
+            raise RenderError(
+                f"Newton option krylov_forcing = {self.krylov_forcing!r} is unknown; "
+                f"pick one of {', '.join(KRYLOV_FORCINGS)}."
+            )
         if self.dp_min > self.dp_init or self.dp_init > self.dp_max:
             raise RenderError("Newton options need dp_min <= dp_init <= dp_max.")
         if (
@@ -215,6 +235,9 @@ DEFAULT_KRYLOV = 30
 
 GAS_MODES = ("boyle", "load", "none")
 ASSEMBLIES = ("compiled", "interpreted")
+
+#: GMRES tolerances per Newton iteration (NewtonOptions.krylov_forcing)
+KRYLOV_FORCINGS = ("fixed", "ew")
 TANGENT_STORAGES = ("plugin", "freefem")
 
 

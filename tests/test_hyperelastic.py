@@ -250,7 +250,9 @@ def test_newton_converges_quadratically_block(block: Path, tmp_path: Path) -> No
         area=1.0,
         workdir=tmp_path,
         gas="none",
-        options=NewtonOptions(broyden=0, rtol=1e-9, vtol=1e-11),
+        # full Newton with direct solves: the rate tests the tangent (Newton-Krylov's forcing
+        # stops each linear solve as soon as the rate no longer needs more)
+        options=NewtonOptions(broyden=0, krylov=0, rtol=1e-9, vtol=1e-11),
     )
     hist = rep.record.residual_history()  # type: ignore[attr-defined]
     assert hist and all(seq[-1] <= 1e-9 for seq in hist)

@@ -75,9 +75,59 @@ def test_single_factors_short_of_the_tolerance_fall_back_to_double(cup: Path, tm
     every step factorises that tangent in double (counted as fallbacks), and the answers are full
     Newton's, not failures."""
     full = _solve(cup, tmp_path, "full", krylov=0, broyden=0)
-    capped = _solve(cup, tmp_path, "capped", krylov=1, krylov_refactor=1, krylov_eta=1e-9)
+    capped = _solve(cup, tmp_path, "capped", krylov=1, krylov_refactor=1, krylov_eta=1e-9, krylov_forcing="fixed")
     _agree(full, capped, rel=1e-8)
     assert capped.timings["solver_fallbacks"] == capped.timings["tangents"] > 0
+
+
+def _etas(log: str) -> dict[tuple[int, int], float]:
+    """GMRES's tolerance at each (load, Newton iteration) from the result file's krylov lines."""
+    out = {}
+    for line in log.splitlines():
+        if line.startswith("krylov "):
+            f = line.split()
+            out[(int(f[1]), int(f[2]))] = float(f[5])
+    return out
+
+
+def _residuals(log: str) -> dict[tuple[int, int], float]:
+    out = {}
+    for line in log.splitlines():
+        if line.startswith("newton "):
+            f = line.split()
+            out[(int(f[1]), int(f[3]))] = float(f[4])
+    return out
+
+
+def test_eisenstat_walker_forcing(cup: Path, tmp_path: Path) -> None:
+    """The default forcing (Eisenstat-Walker choice 2): loose GMRES far from the solution, tight
+    near it, never tighter than reaching rtol needs.  The answers are the fixed tolerance's, from
+    fewer preconditioner solves, and each iteration's tolerance follows the formula from the
+    residuals the run printed."""
+    opts = NewtonOptions()
+    assert opts.krylov_forcing == "ew"
+    fixed = _solve(cup, tmp_path, "fixed", krylov_forcing="fixed")
+    ew = _solve(cup, tmp_path, "ew")
+    _agree(fixed, ew, rel=1e-7)
+    assert ew.timings["precon_solves"] < fixed.timings["precon_solves"]
+    for a, b in zip(fixed.results, ew.results, strict=True):
+        assert b.iterations <= a.iterations + 1
+    log = (tmp_path / "ew" / "result.txt").read_text()
+    etas, res = _etas(log), _residuals(log)
+    assert etas and all(opts.krylov_eta_min <= e <= opts.krylov_eta_max for e in etas.values())
+    for (li, it), eta in etas.items():
+        r = res[(li, it)]
+        if it == 0:
+            want = opts.krylov_eta_max
+        else:
+            want = 0.9 * (r / res[(li, it - 1)]) ** 2
+            guard = 0.9 * etas[(li, it - 1)] ** 2
+            if guard > 0.1:
+                want = max(want, guard)
+        want = min(max(want, 0.5 * opts.rtol / r, opts.krylov_eta_min), opts.krylov_eta_max)
+        assert eta == pytest.approx(want, rel=1e-5), (li, it)
+    # the fixed tolerance prints krylov_eta at every iteration
+    assert set(_etas((tmp_path / "fixed" / "result.txt").read_text()).values()) == {opts.krylov_eta}
 
 
 def test_broyden_path_stays_available(cup: Path, tmp_path: Path) -> None:
@@ -108,6 +158,13 @@ def test_krylov_default_only_where_the_tangent_is_kept() -> None:
     for bad in (0.0, 1.0, -1e-3, float("nan"), True):
         with pytest.raises(RenderError, match="krylov_eta"):
             NewtonOptions(krylov_eta=bad).check()  # type: ignore[arg-type]
+    for name in ("krylov_eta_max", "krylov_eta_min"):
+        with pytest.raises(RenderError, match=name):
+            NewtonOptions(**{name: 1.5}).check()
+    with pytest.raises(RenderError, match="krylov_eta_min <= krylov_eta_max"):
+        NewtonOptions(krylov_eta_min=1e-2, krylov_eta_max=1e-3).check()
+    with pytest.raises(RenderError, match="krylov_forcing = 'eisenstat' is unknown; pick one of fixed, ew"):
+        NewtonOptions(krylov_forcing="eisenstat").check()
     for bad_k in (-1, 201, 2.5, True):
         with pytest.raises(RenderError, match="Newton option krylov = "):
             NewtonOptions(krylov=bad_k).check()  # type: ignore[arg-type]

@@ -228,7 +228,8 @@ def test_bonded_layer_hyperelastic_matches_uniaxial_strain(tmp_path, factor):
         area=1.0,
         gas="load",  # the load itself on the chamber wall (the layer's top)
         material=mat,
-        options=NewtonOptions(symmetric=False),  # an open loaded face
+        # an open loaded face; the stretch is checked to 1e-9, so Newton converges well past it
+        options=NewtonOptions(symmetric=False, rtol=1e-11),
         slab_factor=factor,
     )
     assert report.mesh["slab_volume_mesh"] == pytest.approx(side**2 * t, rel=1e-9)
