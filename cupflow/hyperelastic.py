@@ -236,6 +236,9 @@ DEFAULT_KRYLOV = 30
 GAS_MODES = ("boyle", "load", "none")
 ASSEMBLIES = ("compiled", "interpreted")
 
+#: The solver counts of a job (its timings) that each of its results carries in ``extras``
+SOLVER_COUNTS = ("tangents", "factorisations", "precon_solves", "broyden_steps", "solver_fallbacks")
+
 #: GMRES tolerances per Newton iteration (NewtonOptions.krylov_forcing)
 KRYLOV_FORCINGS = ("fixed", "ew")
 TANGENT_STORAGES = ("plugin", "freefem")
@@ -708,5 +711,9 @@ def solve_hyperelastic_mesh(
             "freefem_s": run.seconds,
             "total_s": time.perf_counter() - t0,
         }
+        # the job's solver effort, kept with each of its results (the results file's extras)
+        effort = {k: report.timings[k] for k in SOLVER_COUNTS if math.isfinite(report.timings[k])}
+        for r in report.results:
+            r.extras.update(effort)
         report.record = rec  # type: ignore[attr-defined]
     return report

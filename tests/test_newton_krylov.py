@@ -126,6 +126,10 @@ def test_eisenstat_walker_forcing(cup: Path, tmp_path: Path) -> None:
                 want = max(want, guard)
         want = min(max(want, 0.5 * opts.rtol / r, opts.krylov_eta_min), opts.krylov_eta_max)
         assert eta == pytest.approx(want, rel=1e-5), (li, it)
+    # each result carries its job's counts (the results file's extras)
+    for r in ew.results:
+        assert r.extras["precon_solves"] == ew.timings["precon_solves"] > 0
+        assert r.extras["factorisations"] == ew.timings["factorisations"] >= 1
     # the fixed tolerance prints krylov_eta at every iteration
     assert set(_etas((tmp_path / "fixed" / "result.txt").read_text()).values()) == {opts.krylov_eta}
 
