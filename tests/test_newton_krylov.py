@@ -90,15 +90,6 @@ def _etas(log: str) -> dict[tuple[int, int], float]:
     return out
 
 
-def _residuals(log: str) -> dict[tuple[int, int], float]:
-    out = {}
-    for line in log.splitlines():
-        if line.startswith("newton "):
-            f = line.split()
-            out[(int(f[1]), int(f[3]))] = float(f[4])
-    return out
-
-
 def test_eisenstat_walker_forcing(cup: Path, tmp_path: Path) -> None:
     """The default forcing (Eisenstat-Walker choice 2): loose GMRES far from the solution, tight
     near it, never tighter than reaching rtol needs.  The answers are the fixed tolerance's, from
@@ -113,7 +104,8 @@ def test_eisenstat_walker_forcing(cup: Path, tmp_path: Path) -> None:
     for a, b in zip(fixed.results, ew.results, strict=True):
         assert b.iterations <= a.iterations + 1
     log = (tmp_path / "ew" / "result.txt").read_text()
-    etas, res = _etas(log), _residuals(log)
+    etas = _etas(log)
+    res = {(li, it): r for li, _p, it, r, *_ in ew.record.newton}  # the record's parse of the newton lines
     assert etas and all(opts.krylov_eta_min <= e <= opts.krylov_eta_max for e in etas.values())
     for (li, it), eta in etas.items():
         r = res[(li, it)]
