@@ -172,17 +172,23 @@ inline bool solveDouble(Instance &in, double *x, int N, bool transpose, const ch
   return in.ok(who, "solve");
 }
 
+// One solve with the single-precision factors, in place: rhs = S^-1 rhs (transposed as
+// ICNTL(9) says); false when MUMPS's solve failed.
+inline bool solveFloat(SInstance &in, float *rhs, int n, const char *who) {
+  in.id.nrhs = 1;
+  in.id.lrhs = n;
+  in.id.rhs = rhs;
+  in.id.job = kJobSolve;
+  call(&in.id);
+  return in.ok(who, "solve");
+}
+
 // One single-precision solve, no refinement: x = S^-1 b rounded through float (a
 // preconditioner's application; the Krylov method around it works in double).
 inline bool solveSingleOnce(SInstance &in, int n, const double *b, double *x, const char *who) {
   std::vector< float > rf(b, b + n);
   in.icntl(9) = 1;
-  in.id.nrhs = 1;
-  in.id.lrhs = n;
-  in.id.rhs = rf.data( );
-  in.id.job = kJobSolve;
-  call(&in.id);
-  if (!in.ok(who, "solve")) return false;
+  if (!solveFloat(in, rf.data( ), n, who)) return false;
   for (int i = 0; i < n; ++i) x[i] = double(rf[i]);
   return true;
 }
@@ -194,7 +200,6 @@ inline bool solveSingleOnce(SInstance &in, int n, const double *b, double *x, co
 template< class Mul >
 double refine(SInstance &in, int n, const Mul &mul, double *x, const double *b, bool transpose, int maxRefine,
               long verb, const char *who) {
-  SMUMPS_STRUC_C &id = in.id;
   in.icntl(9) = !transpose;
   std::vector< float > rf(n);
   std::vector< double > r(b, b + n), Ax(n);
@@ -205,12 +210,7 @@ double refine(SInstance &in, int n, const Mul &mul, double *x, const double *b, 
   double best = nb;
   for (int it = 0; it < maxRefine; ++it) {
     for (int i = 0; i < n; ++i) rf[i] = float(r[i]);
-    id.nrhs = 1;
-    id.lrhs = n;
-    id.rhs = rf.data( );
-    id.job = kJobSolve;
-    call(&id);
-    if (!in.ok(who, "solve")) return -1.;
+    if (!solveFloat(in, rf.data( ), n, who)) return -1.;
     for (int i = 0; i < n; ++i) x[i] += double(rf[i]);
     mul(x, Ax.data( ));
     double nr = 0;
