@@ -490,7 +490,14 @@ def convergence_study(
                 msh = mesh_dir / f"{lv.tag()}.msh"
                 t0 = time.perf_counter()
                 try:
-                    info = build_cup_mesh(design, msh, h=lv.mesh_size, h_channel=lv.h_channel, h_edge=lv.edge_size)
+                    info = build_cup_mesh(
+                        design,
+                        msh,
+                        h=lv.mesh_size,
+                        h_channel=lv.h_channel,
+                        h_edge=lv.edge_size,
+                        edge_mesh=fid.edge_mesh,
+                    )
                     mesh_info = {k: v for k, v in info.to_dict().items() if k != "mesh_s"}
                     mesh_s = info.seconds
                 except CupflowError as err:

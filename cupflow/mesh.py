@@ -13,7 +13,7 @@ import itertools
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -25,6 +25,7 @@ import shapely
 from cupflow import geometry
 from cupflow.errors import MeshError
 from cupflow.labels import SURFACES, VOLUMES
+from cupflow.result import EDGE_MESHES
 
 if TYPE_CHECKING:
     from cupflow.design import Design, Substrate
@@ -466,6 +467,7 @@ def build_cup_mesh(
     netgen: bool = True,
     threads: int = 1,
     h_edge: float | None = None,
+    edge_mesh: str = "iso",
 ) -> MeshInfo:
     """Mesh the rigid-substrate cup of ``design`` (MODEL.md section 3) into ``out_path``.
 
@@ -485,9 +487,18 @@ def build_cup_mesh(
     tetrahedra, optimised by gmsh and (``netgen=True``, about twice the time)
     by Netgen's optimiser, ASCII MSH 2.2.  ``seconds`` is the wall time of the
     whole build (CAD, boolean, meshing, writing).
+
+    ``edge_mesh="aniso"`` refines along the edges anisotropically instead
+    (:mod:`cupflow.edges`): gmsh meshes at ``h`` / ``h_channel`` alone, then
+    mmg3d remeshes to elements ``h_edge`` across the edges at the edge,
+    growing with the distance, and ``h_channel`` along them.
     """
     hc = _check_sizes(h, h_channel)
     he = _check_edge(h, h_edge)
+    if edge_mesh not in EDGE_MESHES:
+        raise MeshError(f"edge_mesh {edge_mesh!r} is unknown; pick one of {', '.join(EDGE_MESHES)}.")
+    if edge_mesh == "aniso" and he is not None:
+        return _build_aniso(design, out_path, h, hc, he, verbosity, simplify, curves, netgen, threads)
     dims = geometry.dimensions(design)
     dense = geometry.channel_polygon(design)
     t0 = time.perf_counter()
@@ -513,6 +524,35 @@ def build_cup_mesh(
             raise
         except Exception as err:  # gmsh raises a bare Exception carrying its last error
             raise MeshError(f"gmsh failed on {design.label()} at h = {h:g} mm: {err}") from err
+
+
+def _build_aniso(
+    design: Design,
+    out_path: str | os.PathLike[str],
+    h: float,
+    hc: float,
+    h_edge: float,
+    verbosity: int,
+    simplify: float,
+    curves: str,
+    netgen: bool,
+    threads: int,
+) -> MeshInfo:
+    """gmsh at h / hc, then :func:`cupflow.edges.adapt_to_edges` along the singular edges."""
+    from cupflow import edges
+
+    t0 = time.perf_counter()
+    info = build_cup_mesh(design, out_path, h, hc, verbosity, simplify, curves, netgen, threads)
+    points, tets, _tref, tris, fref = edges.read_msh(out_path)
+    samples = edges.sample_segments(points, edges.singular_segments(points, tets, tris, fref), h_edge / 2)
+    counts = edges.adapt_to_edges(out_path, samples, h_edge, min(hc, h))
+    return replace(
+        info,
+        nodes=counts["vertices"],
+        tetrahedra=counts["tetrahedra"],
+        triangles=counts["triangles"],
+        seconds=time.perf_counter() - t0,
+    )
 
 
 #: Margin (mm) around the body's outline inside which the slab has the body's

@@ -21,6 +21,11 @@ SOLVERS = ("mumps", "mumps-keep", "mumps-ooc", "mumps-single", "mumps-single-ooc
 #: piecewise-constant moduli on straight tetrahedra is a degree-2 polynomial, so
 #: the matrix is the same to rounding, and its assembly about 35 % cheaper).
 QUADRATURES = ("default", "exact")
+#: How the singular edges are refined (cupflow.mesh.EDGE_MESHES): "iso", gmsh's
+#: size field (``edge_size`` along and across the edges), or "aniso", mmg3d's
+#: anisotropic remeshing (``edge_size`` across at the edge, growing with the
+#: distance; ``channel_size`` along).
+EDGE_MESHES = ("iso", "aniso")
 
 #: Ambient pressure (kPa), MODEL.md section 1.
 P0_KPA = 101.325
@@ -85,6 +90,7 @@ class Fidelity:
     edge_size: float | None = None  # element size along the singular edges (None: no edge refinement)
     netgen: bool = True  # optimise the tetrahedra with Netgen after gmsh's own pass (False: gmsh's only, faster)
     quadrature: str = "default"  # linear stiffness: "default" (FreeFEM's rule) or "exact" (degree 2, cheaper)
+    edge_mesh: str = "iso"  # edge refinement: "iso" (gmsh) or "aniso" (mmg3d, edge_size across only)
 
     def __post_init__(self) -> None:
         if self.name not in FIDELITIES:
@@ -107,6 +113,10 @@ class Fidelity:
             raise DesignError(f"netgen = {self.netgen!r} must be True or False.")
         if self.quadrature not in QUADRATURES:
             raise DesignError(f"quadrature {self.quadrature!r} is unknown; pick one of {', '.join(QUADRATURES)}.")
+        if self.edge_mesh not in EDGE_MESHES:
+            raise DesignError(f"edge_mesh {self.edge_mesh!r} is unknown; pick one of {', '.join(EDGE_MESHES)}.")
+        if self.edge_mesh == "aniso" and self.edge_size is None:
+            raise DesignError("edge_mesh 'aniso' refines along the edges: give an edge_size too.")
         if self.quadrature != "default" and self.name != "linear":
             raise DesignError(f"quadrature {self.quadrature!r} applies to the linear fidelity only, not {self.name!r}.")
         for name in ("mesh_size", "channel_size", "edge_size"):
@@ -129,8 +139,8 @@ class Fidelity:
         return self.edge_size
 
     def params(self) -> dict[str, Any]:
-        """What decides the numbers; ``edge_size`` only when set, ``netgen`` only when off and
-        ``quadrature`` only when not the default (the ids of cases made before those options
+        """What decides the numbers; ``edge_size`` only when set, ``netgen`` only when off,
+        ``quadrature`` and ``edge_mesh`` only when not the default (the ids of cases made before those options
         existed stay as they were); the solver by the numbers it gives (:data:`SAME_NUMBERS_AS`)."""
         d = asdict(self)
         d["solver"] = SAME_NUMBERS_AS.get(d["solver"], d["solver"])
@@ -140,6 +150,8 @@ class Fidelity:
             del d["netgen"]
         if d["quadrature"] == "default":
             del d["quadrature"]
+        if d["edge_mesh"] == "iso":
+            del d["edge_mesh"]
         return d
 
 

@@ -36,7 +36,7 @@ from typing import Any
 
 from cupflow import plugin, render, tools
 from cupflow.design import Design, Substrate
-from cupflow.errors import MeshError, SolveError
+from cupflow.errors import DesignError, MeshError, SolveError
 from cupflow.result import P0_KPA, Fidelity, LoadResult, SolveReport, attachment_force
 
 #: Ecoflex 00-30 (MODEL.md section 4): Yeoh C1 (kPa) and Poisson's ratio.
@@ -586,9 +586,11 @@ def solve(
         h, hc, he = fidelity.mesh_size, fidelity.h_channel, fidelity.h_edge
         ng = fidelity.netgen
         if soft:
+            if fidelity.edge_mesh != "iso":
+                raise DesignError(f"edge_mesh {fidelity.edge_mesh!r} is for the rigid substrate only; use 'iso'.")
             info = build_soft_mesh(design, substrate, path, h=h, h_channel=hc, h_edge=he, netgen=ng)
         else:
-            info = build_cup_mesh(design, path, h=h, h_channel=hc, h_edge=he, netgen=ng)
+            info = build_cup_mesh(design, path, h=h, h_channel=hc, h_edge=he, netgen=ng, edge_mesh=fidelity.edge_mesh)
         if fidelity.name == "hyperelastic":
             return _hyperelastic(design, loads_l, fidelity, wd, keep, templates, timeout, info, t0, slab_factor)
         report.mesh.update(info.to_dict())

@@ -11,7 +11,7 @@ from cupflow.cli import main
 from cupflow.cli.common import friendly, parse_loads
 from cupflow.design import DEFAULT_SLAB_EXTENT, PRESETS, Design, Substrate, preset
 from cupflow.errors import DesignError
-from cupflow.result import ELEMENTS, FIDELITIES, SOLVERS, Fidelity
+from cupflow.result import EDGE_MESHES, ELEMENTS, FIDELITIES, SOLVERS, Fidelity
 
 _PARAM_OPTIONS = ("R", "W", "H1", "H2", "H3", "H4", "N", "A", "L")
 
@@ -68,6 +68,14 @@ def parse_extent(text: str) -> float | None:
     default=None,
     help="Element size in mm along the singular edges: the chamber's rim, the base ring's "
     "and the channel's edges (default: the production size).",
+)
+@click.option(
+    "--edge-mesh",
+    type=click.Choice(EDGE_MESHES),
+    default="iso",
+    show_default=True,
+    help="iso: the edge size along and across the edges (gmsh); aniso: the edge size across them only, "
+    "growing with the distance, the channel size along them (mmg3d; rigid substrate).",
 )
 @click.option(
     "--element",
@@ -131,6 +139,7 @@ def solve(
     mesh_size,
     channel_size,
     edge_size,  # type: ignore[no-untyped-def]
+    edge_mesh,
     element,
     solver,
     substrate,
@@ -163,6 +172,7 @@ def solve(
         fid_kwargs["channel_size"] = channel_size
     if edge_size is not None:
         fid_kwargs["edge_size"] = edge_size
+    fid_kwargs["edge_mesh"] = edge_mesh
     fid = Fidelity(**fid_kwargs)
     sub = Substrate(kind=substrate)
     if substrate == "soft":

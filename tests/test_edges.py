@@ -1,0 +1,167 @@
+"""The anisotropic edge refinement (cupflow.edges, ``edge_mesh="aniso"``) on real gmsh and mmg3d meshes.
+
+The singular edges are checked against the closed-form geometry (the
+chamber's rim and the base ring's ellipses, the channel's floor and roof),
+the remeshed file against the closed-form volume and its own labels, the
+anisotropy by the shape of the elements at the chamber's rim, and the whole
+path by a FreeFEM solve that must find every label.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from test_mesh import boundary_faces, read_msh22, references
+
+from cupflow import edges, geometry
+from cupflow.design import PRESETS
+from cupflow.errors import DesignError, MeshError
+from cupflow.labels import BASE, SURFACES
+from cupflow.mesh import build_cup_mesh, mesh_volume_and_areas
+from cupflow.result import Fidelity
+from cupflow.solve import solve
+
+DESIGN = PRESETS["design3"]
+H, HC, HE = 2.5, 1.25, 0.2
+
+
+def ellipse_perimeter(a: float, b: float) -> float:
+    """Ramanujan's second approximation (relative error below 1e-9 here)."""
+    h = ((a - b) / (a + b)) ** 2
+    return math.pi * (a + b) * (1 + 3 * h / (10 + math.sqrt(4 - 3 * h)))
+
+
+@pytest.fixture(scope="module")
+def plain(tmp_path_factory):
+    path = tmp_path_factory.mktemp("edges") / "plain.msh"
+    build_cup_mesh(DESIGN, path, h=H, h_channel=HC)
+    return path
+
+
+@pytest.fixture(scope="module")
+def aniso(tmp_path_factory):
+    path = tmp_path_factory.mktemp("edges") / "aniso.msh"
+    return path, build_cup_mesh(DESIGN, path, h=H, h_channel=HC, h_edge=HE, edge_mesh="aniso")
+
+
+def test_singular_segments_are_the_rim_the_base_ellipses_and_the_channel_edges(plain):
+    points, tets, _tref, tris, labels = edges.read_msh(plain)
+    seg = edges.singular_segments(points, tets, tris, labels)
+    dims = geometry.dimensions(DESIGN)
+    a, b = points[seg[:, 0]], points[seg[:, 1]]
+    mid, length = (a + b) / 2, np.linalg.norm(b - a, axis=1)
+    flat = np.abs(b[:, 2] - a[:, 2]) < 1e-9
+    z_floor, z_roof = DESIGN.H4 + DESIGN.H3, DESIGN.H4 + DESIGN.H3 + DESIGN.H2
+    levels = np.array([0.0, DESIGN.H4, z_floor, z_roof])
+    # every flat segment lies in one of the four planes; the top rim (z = H) is not singular
+    assert np.all(np.min(np.abs(mid[flat, 2][:, None] - levels[None]), axis=1) < 1e-9)
+    # the others are the channel's vertical corner edges, between its floor and roof
+    assert np.all((mid[~flat, 2] > z_floor) & (mid[~flat, 2] < z_roof))
+    assert np.sum(length[~flat]) < 0.1 * np.sum(length)
+
+    def on_ellipse(z: float, ea: float, eb: float) -> float:
+        sel = flat & (np.abs(mid[:, 2] - z) < 1e-9) & (np.abs(np.hypot(mid[:, 0] / ea, mid[:, 1] / eb) - 1) < 0.01)
+        return float(np.sum(length[sel]))
+
+    # the rim and both base ellipses, whole (the polygon's chords fall short by about (h / 2r)^2 / 6)
+    for z, ea, eb in ((DESIGN.H4, dims.a, dims.b), (0.0, dims.a, dims.b), (0.0, dims.a_body, dims.b_body)):
+        assert on_ellipse(z, ea, eb) == pytest.approx(ellipse_perimeter(ea, eb), rel=5e-3)
+    # the channel's outline at its floor and its roof, each about the plan's perimeter
+    plan = geometry.channel_polygon(DESIGN).length
+    for z in (z_floor, z_roof):
+        at = float(np.sum(length[flat & (np.abs(mid[:, 2] - z) < 1e-9)]))
+        assert at == pytest.approx(plan, rel=0.02)
+    # the base ellipses are found by the base's label, the others by their re-entrant angle
+    assert np.any(labels == BASE)
+
+
+def test_sample_segments_spacing_and_tangents():
+    points = np.array([[0.0, 0, 0], [1.0, 0, 0], [1.0, 2.0, 0]])
+    s = edges.sample_segments(points, np.array([[0, 1], [1, 2]]), 0.1)
+    assert np.allclose(np.linalg.norm(s.tangents, axis=1), 1)
+    corner = np.all(s.points == [1.0, 0, 0], axis=1)  # the shared vertex: sampled by both segments
+    on_x = (s.points[:, 1] == 0) & ~corner
+    on_y = (s.points[:, 0] == 1) & ~corner
+    assert np.allclose(s.tangents[on_x], [1, 0, 0]) and np.allclose(s.tangents[on_y], [0, 1, 0])
+    assert on_x.sum() + on_y.sum() + corner.sum() == len(s.points)
+    gaps = np.diff(np.sort(s.points[on_x, 0]))
+    assert gaps.max() <= 0.1 + 1e-12
+    with pytest.raises(MeshError, match="no singular edge"):
+        edges.sample_segments(points, np.zeros((0, 2), dtype=int), 0.1)
+
+
+def test_aniso_mesh_is_labelled_conforming_and_keeps_the_volume(aniso):
+    path, info = aniso
+    xyz, tets, tris, tags = read_msh22(path)
+    assert boundary_faces(tets) == {tuple(t) for t in np.sort(tris, axis=1)}
+    assert set(tags) == {SURFACES[g] for g in ("base", "chamber", "channel", "free")}
+    p = xyz[tets]
+    signed = np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0])
+    assert (signed > 0).all()
+    assert (info.tetrahedra, info.triangles) == (len(tets), len(tris))
+    volume, areas = mesh_volume_and_areas(path)
+    ref = references(DESIGN)
+    # mmg3d rebuilds the curved surfaces from the gmsh mesh's facets: the volume within the h^2
+    # tolerance of the gmsh mesh, the base ring 1.4e-3 below its area here (gmsh's: within 1e-4 h^2)
+    assert volume == pytest.approx(ref["volume"], rel=1e-3 * H**2)
+    assert areas["base"] == pytest.approx(ref["base"], rel=2e-3)
+    assert areas["chamber"] == pytest.approx(ref["chamber"], rel=1.2e-3 * H**2)
+
+
+def test_aniso_elements_are_thin_across_the_rim_and_long_along_it(aniso):
+    """At the chamber's rim the edges across it are about h_edge, those along it about h_channel."""
+    dims = geometry.dimensions(DESIGN)
+
+    def split(path):
+        xyz, tets, _tris, _tags = read_msh22(path)
+        pairs = np.unique(np.sort(np.vstack([tets[:, [i, j]] for i in range(4) for j in range(i + 1, 4)]), 1), axis=0)
+        a, b = xyz[pairs[:, 0]], xyz[pairs[:, 1]]
+        mid, v = (a + b) / 2, b - a
+        near = (np.abs(mid[:, 2] - DESIGN.H4) < HE) & (
+            np.abs(np.hypot(mid[:, 0] / dims.a, mid[:, 1] / dims.b) - 1) < HE / dims.a
+        )
+        tangent = np.stack([-mid[:, 1] * dims.a / dims.b, mid[:, 0] * dims.b / dims.a, 0 * mid[:, 0]], axis=1)
+        tangent /= np.linalg.norm(tangent, axis=1)[:, None]
+        length = np.linalg.norm(v, axis=1)
+        cos = np.abs(np.einsum("ij,ij->i", v, tangent)) / length
+        return length[near & (cos > 0.9)], length[near & (cos < 0.3)]
+
+    along, across = split(aniso[0])
+    assert len(along) > 20 and len(across) > 20
+    assert np.median(across) < 2.0 * HE
+    assert np.median(along) > 0.5 * HC
+    assert np.median(along) > 1.6 * np.median(across)  # 0.74 against 0.36 mm when written
+    assert np.median(along) > 3 * HE  # the isotropic refinement's would be about HE
+
+
+def test_aniso_mesh_solves_with_every_label(tmp_path):
+    """FreeFEM reads the remeshed file: its volume and labelled areas equal meshio's of the same file."""
+    fid = Fidelity(name="linear", mesh_size=H, channel_size=HC, edge_size=HE, edge_mesh="aniso")
+    report = solve(DESIGN, [2.0, 16.0], fidelity=fid, keep=tmp_path / "keep")
+    assert all(r.ok for r in report.results), [r.reason for r in report.results]
+    volume, areas = mesh_volume_and_areas(tmp_path / "keep" / "mesh.msh")
+    assert report.mesh["body_volume_mesh"] == pytest.approx(volume, rel=1e-9)
+    for name in ("base", "chamber", "channel", "free"):  # FreeFEM's areas by label number
+        assert report.mesh["areas"][str(SURFACES[name])] == pytest.approx(areas[name], rel=1e-9)
+    # linear: F in proportion to the load, of one sign
+    f2, f16 = (r.F_N for r in report.results)
+    assert f16 / f2 == pytest.approx(8.0, rel=0.02)
+
+
+def test_edge_mesh_option_is_checked():
+    with pytest.raises(DesignError, match="edge_mesh 'hex' is unknown"):
+        Fidelity(name="hyperelastic", mesh_size=2, edge_size=0.1, edge_mesh="hex")
+    with pytest.raises(DesignError, match="give an edge_size"):
+        Fidelity(name="hyperelastic", mesh_size=2, edge_mesh="aniso")
+    iso = Fidelity(name="hyperelastic", mesh_size=2, channel_size=1, edge_size=0.1)
+    assert "edge_mesh" not in iso.params()  # the ids of cases made before the option stay
+    assert (
+        Fidelity(name="hyperelastic", mesh_size=2, channel_size=1, edge_size=0.1, edge_mesh="aniso").params()[
+            "edge_mesh"
+        ]
+        == "aniso"
+    )
+    with pytest.raises(MeshError, match="edge_mesh 'hex'"):
+        build_cup_mesh(DESIGN, "/nonexistent/x.msh", h=2.0, h_edge=0.5, edge_mesh="hex")
