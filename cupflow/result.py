@@ -125,8 +125,10 @@ class Fidelity:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise DesignError(f"{name} = {v!r} must be a positive number of mm.")
-            if v < 0.05 or v > 20:
-                raise DesignError(f"{name} = {v:g} mm is outside the allowed range 0.05 to 20 mm.")
+            # across the edges only, the anisotropic refinement affords smaller sizes
+            low = 0.01 if name == "edge_size" and self.edge_mesh == "aniso" else 0.05
+            if v < low or v > 20:
+                raise DesignError(f"{name} = {v:g} mm is outside the allowed range {low:g} to 20 mm.")
             object.__setattr__(self, name, float(v))
 
     @property

@@ -86,6 +86,24 @@ def test_designs_missing_spec():
         (["--preset", "design1", "--loads", "-3"], 2, "positive"),
         (["--preset", "design1", "--mesh-size", "0"], 1, "mesh_size = 0.0 must be a positive number"),
         (["--preset", "design1", "--fidelity", "magic"], 2, "'magic' is not one of"),
+        (["--preset", "design1", "--edge-mesh", "hex"], 2, "'hex' is not one of"),
+        (["--preset", "design1", "--mesh-size", "2", "--edge-mesh", "aniso"], 1, "give an edge_size"),
+        (
+            [
+                "--preset",
+                "design1",
+                "--substrate",
+                "soft",
+                "--mesh-size",
+                "2",
+                "--edge-size",
+                "0.1",
+                "--edge-mesh",
+                "aniso",
+            ],
+            1,
+            "rigid substrate only",
+        ),
     ],
 )
 def test_solve_bad_input(args, code, words):

@@ -163,5 +163,11 @@ def test_edge_mesh_option_is_checked():
         ]
         == "aniso"
     )
+    # across the edges only, sizes down to 0.01 mm are allowed (0.05 mm for the isotropic refinement)
+    assert Fidelity(name="hyperelastic", mesh_size=2, edge_size=0.025, edge_mesh="aniso").edge_size == 0.025
+    with pytest.raises(DesignError, match=r"edge_size = 0\.025 mm is outside the allowed range 0\.05"):
+        Fidelity(name="hyperelastic", mesh_size=2, edge_size=0.025)
+    with pytest.raises(DesignError, match=r"edge_size = 0\.005 mm is outside the allowed range 0\.01"):
+        Fidelity(name="hyperelastic", mesh_size=2, edge_size=0.005, edge_mesh="aniso")
     with pytest.raises(MeshError, match="edge_mesh 'hex'"):
         build_cup_mesh(DESIGN, "/nonexistent/x.msh", h=2.0, h_edge=0.5, edge_mesh="hex")

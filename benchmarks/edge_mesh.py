@@ -1,0 +1,121 @@
+"""The anisotropic edge refinement's ladder: F, unknowns, time and memory per edge size.
+
+    python benchmarks/edge_mesh.py --preset design3 --edge-sizes 0.1,0.05,0.025
+    python benchmarks/edge_mesh.py --preset design1 --edge-sizes 0.1 --fidelity hyperelastic --out DIR
+
+Each rung meshes the preset with ``edge_mesh="aniso"`` (gmsh at the mesh and
+channel sizes, then mmg3d: the edge size across the singular edges at the
+edge, growing with the distance, the channel size along them) and solves it
+at the loads.  With three rungs or more, a rung halving the edge size each
+time, it prints the observed order and the Richardson limit of F at each load
+from the three finest rungs, and each rung's error against it.  One CSV row
+per rung and load goes to ``--out``.  Figures go to docs/performance.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+import tempfile
+from pathlib import Path
+
+from cupflow import PRESETS, Fidelity
+from cupflow.errors import CupflowError
+from cupflow.solve import solve
+
+
+def richardson(f: list[float], ratio: float = 2.0) -> tuple[float, float] | None:
+    """Order and limit from three values on rungs refined by ``ratio`` (coarse to fine); None if not monotone."""
+    d1, d2 = f[1] - f[0], f[2] - f[1]
+    if d1 == 0 or d2 == 0 or d1 * d2 < 0 or abs(d2) >= abs(d1):
+        return None
+    order = math.log(abs(d1 / d2)) / math.log(ratio)
+    return order, f[2] + d2 / (ratio**order - 1)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="design3", choices=sorted(PRESETS))
+    ap.add_argument("--fidelity", default="hyperelastic", choices=["linear", "hyperelastic"])
+    ap.add_argument("--mesh-size", type=float, default=2.0)
+    ap.add_argument("--channel-size", type=float, default=1.0)
+    ap.add_argument("--edge-sizes", default="0.1,0.05,0.025", help="coarse to fine, mm, comma separated")
+    ap.add_argument("--loads", default="2,9,16")
+    ap.add_argument("--solver", default="mumps-single-ooc")
+    ap.add_argument("--out", default=None, help="folder for edge_mesh_<preset>.csv")
+    args = ap.parse_args(argv)
+    design = PRESETS[args.preset]
+    loads = [float(x) for x in args.loads.split(",")]
+    rungs = [float(x) for x in args.edge_sizes.split(",")]
+    rows = []
+    print(f"{args.preset}, {args.fidelity}, aniso edges, mesh {args.mesh_size:g} / channel {args.channel_size:g} mm")
+    print(f"{'edge mm':>8} {'unknowns':>9} {'mesh s':>7} {'FreeFEM s':>9} {'peak GB':>7}  F N per load (status)")
+    for he in rungs:
+        fid = Fidelity(
+            name=args.fidelity,
+            mesh_size=args.mesh_size,
+            channel_size=args.channel_size,
+            edge_size=he,
+            edge_mesh="aniso",
+            solver=args.solver,
+        )
+        with tempfile.TemporaryDirectory(prefix="cupflow-edge-") as wd:
+            try:
+                rep = solve(design, loads, fidelity=fid, workdir=wd)
+            except CupflowError as err:
+                print(f"{he:8g} failed: {str(err).splitlines()[0]}", flush=True)
+                rows.extend({"edge_size": he, "p_in": p, "status": "failed", "reason": str(err)} for p in loads)
+                continue
+        t = rep.timings
+        peak = (rep.peak_memory_MB or float("nan")) / 1024
+        fs = [f"{r.F_N:.6f}" if r.ok else f"failed ({r.reason})" for r in rep.results]
+        unknowns = rep.mesh.get("unknowns", 0)
+        mesh_s, ff_s = t.get("mesh_s", 0.0), t.get("freefem_s", 0.0)
+        print(f"{he:8g} {unknowns:9d} {mesh_s:7.1f} {ff_s:9.1f} {peak:7.2f}  {', '.join(fs)}", flush=True)
+        for r in rep.results:
+            rows.append(
+                {
+                    "edge_size": he,
+                    "p_in": r.p_in_kPa,
+                    "status": r.status,
+                    "reason": r.reason,
+                    "F_N": r.F_N,
+                    "unknowns": unknowns,
+                    "tetrahedra": rep.mesh.get("tetrahedra"),
+                    "mesh_s": t.get("mesh_s"),
+                    "freefem_s": t.get("freefem_s"),
+                    "total_s": t.get("total_s"),
+                    "peak_GB": peak,
+                    "tangents": t.get("tangents"),
+                }
+            )
+    ok = [r for r in rows if r["status"] == "ok"]
+    for p in loads:
+        series = [(r["edge_size"], r["F_N"]) for r in ok if r["p_in"] == p]
+        if len(series) < 3:
+            continue
+        f = [v for _, v in series[-3:]]
+        ratios = {round(series[i][0] / series[i + 1][0], 6) for i in range(len(series) - 3, len(series) - 1)}
+        est = richardson(f, ratios.pop()) if len(ratios) == 1 else None
+        if est is None:
+            print(f"F({p:g}): no credible order over the three finest rungs {f}")
+            continue
+        order, limit = est
+        errs = ", ".join(f"{he:g}: {100 * (v - limit) / abs(limit):+.2f} %" for he, v in series)
+        print(f"F({p:g}): order {order:.2f} in the edge size, Richardson {limit:.6f} N; errors {errs}")
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        path = out / f"edge_mesh_{args.preset}.csv"
+        with path.open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=sorted({k for r in rows for k in r}))
+            w.writeheader()
+            w.writerows(rows)
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
