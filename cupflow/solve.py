@@ -170,7 +170,8 @@ def run_freefem(
                     pass
                 pid, status, usage = os.wait4(proc.pid, 0)
                 break
-            time.sleep(0.02)
+            # often at first: a short script (a tiny one ends within 0.1 s) must be seen running
+            time.sleep(0.002 if time.perf_counter() - t0 < 1.0 else 0.02)
     code = os.waitstatus_to_exitcode(status)
     proc.returncode = code  # reaped here: keep Popen from waiting again
     peak_kb = hwm_kb or usage.ru_maxrss

@@ -261,7 +261,11 @@ def test_peak_memory_is_freefem_s_own(tmp_path):
     ballast[::4096] = b"x" * len(ballast[::4096])  # touched: resident
     peaks = []
     for n in (1, 40_000_000):  # a tiny script, then one holding 320 MB in one array
-        (tmp_path / "t.edp").write_text(f"real[int] a({n});\na = 1.;\ncout << a.sum << endl;\n")
+        # each runs for about a second, so that its memory is read while it runs on a loaded machine
+        (tmp_path / "t.edp").write_text(
+            f"real[int] a({n});\na = 1.;\nreal s = 0;\nfor (int i = 0; i < 3000000; i++) s += i;\n"
+            'cout << a.sum << " " << s << endl;\n'
+        )
         run = run_freefem(tmp_path, "t.edp", timeout=60)
         assert run.returncode == 0
         peaks.append(run.peak_memory_MB)
