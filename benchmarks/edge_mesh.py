@@ -2,6 +2,7 @@
 
     python benchmarks/edge_mesh.py --preset design3 --edge-sizes 0.1,0.05,0.025
     python benchmarks/edge_mesh.py --preset design1 --edge-sizes 0.1 --fidelity hyperelastic --out DIR
+    python benchmarks/edge_mesh.py --summarize DIR/edge_mesh_design3.csv
 
 Each rung meshes the preset with ``edge_mesh="aniso"`` (gmsh at the mesh and
 channel sizes, then mmg3d: the edge size across the singular edges at the
@@ -35,6 +36,25 @@ def richardson(f: list[float], ratio: float = 2.0) -> tuple[float, float] | None
     return order, f[2] + d2 / (ratio**order - 1)
 
 
+def summarize(rows: list[dict], loads: list[float]) -> None:
+    """Order, Richardson limit and each rung's error (F - limit) / limit, per load, from the three finest rungs."""
+    ok = [r for r in rows if r["status"] == "ok"]
+    for p in loads:
+        series = [(r["edge_size"], r["F_N"]) for r in ok if r["p_in"] == p]
+        if len(series) < 3:
+            print(f"F({p:g}): {len(series)} rung(s) solved, too few for an estimate")
+            continue
+        f = [v for _, v in series[-3:]]
+        ratios = {round(series[i][0] / series[i + 1][0], 6) for i in range(len(series) - 3, len(series) - 1)}
+        est = richardson(f, ratios.pop()) if len(ratios) == 1 else None
+        if est is None:
+            print(f"F({p:g}): no credible order over the three finest rungs {f}")
+            continue
+        order, limit = est
+        errs = ", ".join(f"{he:g}: {100 * (v - limit) / limit:+.2f} %" for he, v in series)
+        print(f"F({p:g}): order {order:.2f} in the edge size, Richardson {limit:.6f} N; errors {errs}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="design3", choices=sorted(PRESETS))
@@ -45,7 +65,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--loads", default="2,9,16")
     ap.add_argument("--solver", default="mumps-single-ooc")
     ap.add_argument("--out", default=None, help="folder for edge_mesh_<preset>.csv")
+    ap.add_argument(
+        "--summarize", default=None, metavar="CSV", help="print the summary of a written CSV, solve nothing"
+    )
     args = ap.parse_args(argv)
+    if args.summarize:
+        with open(args.summarize, newline="") as fh:
+            rows = [
+                {**r, "edge_size": float(r["edge_size"]), "p_in": float(r["p_in"]), "F_N": float(r["F_N"] or "nan")}
+                for r in csv.DictReader(fh)
+            ]
+        summarize(rows, sorted({r["p_in"] for r in rows}))
+        return 0
     design = PRESETS[args.preset]
     loads = [float(x) for x in args.loads.split(",")]
     rungs = [float(x) for x in args.edge_sizes.split(",")]
@@ -91,20 +122,7 @@ def main(argv: list[str] | None = None) -> int:
                     "tangents": t.get("tangents"),
                 }
             )
-    ok = [r for r in rows if r["status"] == "ok"]
-    for p in loads:
-        series = [(r["edge_size"], r["F_N"]) for r in ok if r["p_in"] == p]
-        if len(series) < 3:
-            continue
-        f = [v for _, v in series[-3:]]
-        ratios = {round(series[i][0] / series[i + 1][0], 6) for i in range(len(series) - 3, len(series) - 1)}
-        est = richardson(f, ratios.pop()) if len(ratios) == 1 else None
-        if est is None:
-            print(f"F({p:g}): no credible order over the three finest rungs {f}")
-            continue
-        order, limit = est
-        errs = ", ".join(f"{he:g}: {100 * (v - limit) / abs(limit):+.2f} %" for he, v in series)
-        print(f"F({p:g}): order {order:.2f} in the edge size, Richardson {limit:.6f} N; errors {errs}")
+    summarize(rows, loads)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
