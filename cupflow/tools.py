@@ -281,7 +281,11 @@ def doctor() -> list[Check]:
     )
     gv = gmsh_version()
     checks.append(Check("gmsh", gv != "not installed", gv, "" if gv != "not installed" else "pip install gmsh"))
-    for mod, fix in (("meshio", "pip install meshio"), ("jinja2", "pip install jinja2")):
+    for mod, fix in (
+        ("meshio", "pip install meshio"),
+        ("jinja2", "pip install jinja2"),
+        ("mmgpy", "pip install mmgpy  (mmg3d: the anisotropic edge refinement)"),
+    ):
         try:
             m = __import__(mod)
             checks.append(Check(mod, True, str(getattr(m, "__version__", "installed"))))

@@ -12,7 +12,7 @@ def doctor() -> None:
     """Check the tools a solve needs and say how to fix what is missing.
 
     Finds FreeFEM ($CUPFLOW_FREEFEM or FreeFem++ on PATH), its version and
-    plugin folder, the BLAS, gmsh, meshio and jinja2, then runs a tiny FreeFEM
+    plugin folder, the BLAS, gmsh, meshio, jinja2 and mmgpy, then runs a tiny FreeFEM
     solve that loads every plugin the templates use.  Exits 1 if any check fails.
 
     \b
