@@ -23,6 +23,7 @@ import math
 import os
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import meshio
@@ -58,7 +59,7 @@ class EdgeSamples:
     points: np.ndarray  # (n, 3)
     tangents: np.ndarray  # (n, 3)
 
-    @property
+    @cached_property
     def tree(self) -> cKDTree:
         return cKDTree(self.points)
 
@@ -159,7 +160,11 @@ def _mmg_tensor(m: np.ndarray) -> np.ndarray:
 
 def read_msh(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Points, tetrahedra, their region labels, boundary triangles, their labels (gmsh physical tags)."""
-    m = meshio.read(path)
+    from cupflow.mesh import read_meshio
+
+    m = read_meshio(path)
+    if "gmsh:physical" not in m.cell_data:
+        raise MeshError(f"{path} holds no physical groups (gmsh:physical tags).")
     tets, tref, tris, fref = [], [], [], []
     for i, block in enumerate(m.cells):
         tags = m.cell_data["gmsh:physical"][i]
@@ -198,7 +203,6 @@ def write_msh(
 
 def adapt_to_edges(
     path: str | os.PathLike[str],
-    edges: EdgeSamples,
     h_edge: float,
     h_along: float,
     grade: float = EDGE_ANISO_GRADE,
@@ -206,8 +210,10 @@ def adapt_to_edges(
 ) -> dict[str, Any]:
     """Remesh the MSH 2.2 mesh at ``path`` in place to the anisotropic edge metric.
 
-    Returns the counts (vertices, tetrahedra, triangles) and mmg's seconds.
-    Raises MeshError when mmg3d fails or loses a label.
+    The singular edges are those of the mesh read (:func:`singular_segments`),
+    sampled ``h_edge / 2`` apart.  Returns the counts (vertices, tetrahedra,
+    triangles) and the seconds taken.  Raises MeshError when mmg3d fails or
+    loses a label.
     """
     try:
         from mmgpy import MmgMesh3D
@@ -215,6 +221,7 @@ def adapt_to_edges(
         raise MeshError(f"the anisotropic edge refinement needs mmgpy (pip install mmgpy): {err}") from err
     t0 = time.perf_counter()
     points, tets, tref, tris, fref = read_msh(path)
+    edges = sample_segments(points, singular_segments(points, tets, tris, fref), h_edge / 2)
     labels = set(np.unique(fref).tolist())
     background = (cKDTree(points), vertex_sizes(points, tets))
     for k in range(passes):

@@ -543,9 +543,7 @@ def _build_aniso(
 
     t0 = time.perf_counter()
     info = build_cup_mesh(design, out_path, h, hc, verbosity, simplify, curves, netgen, threads)
-    points, tets, _tref, tris, fref = edges.read_msh(out_path)
-    samples = edges.sample_segments(points, edges.singular_segments(points, tets, tris, fref), h_edge / 2)
-    counts = edges.adapt_to_edges(out_path, samples, h_edge, min(hc, h))
+    counts = edges.adapt_to_edges(out_path, h_edge, min(hc, h))
     return replace(
         info,
         nodes=counts["vertices"],
@@ -810,6 +808,15 @@ def build_sphere_octant_mesh(
 # Independent checks from the written file -------------------------------------------
 
 
+def read_meshio(msh_path: str | os.PathLike[str]) -> meshio.Mesh:
+    """The mesh file read by meshio, quietly; a file meshio cannot read raises MeshError."""
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):  # meshio's gmsh reader prints a blank line
+            return meshio.read(str(msh_path))
+    except Exception as err:
+        raise MeshError(f"meshio could not read {str(msh_path)!r}: {err}") from err
+
+
 def mesh_volume_and_areas(msh_path: str | os.PathLike[str]) -> tuple[float, dict[str, float]]:
     """Volume of all tetrahedra and area of the triangles of each physical surface group.
 
@@ -818,11 +825,7 @@ def mesh_volume_and_areas(msh_path: str | os.PathLike[str]) -> tuple[float, dict
     ``gmsh:physical`` tag.  Tags without a name are keyed ``"tag<n>"``; unlabelled
     triangles (tag 0) as ``"unlabelled"``.
     """
-    try:
-        with contextlib.redirect_stdout(io.StringIO()):  # meshio's gmsh reader prints a blank line
-            m = meshio.read(str(msh_path))
-    except Exception as err:
-        raise MeshError(f"meshio could not read {str(msh_path)!r}: {err}") from err
+    m = read_meshio(msh_path)
     names = {int(v[0]): k for k, v in m.field_data.items() if int(v[1]) == 2}
     phys = m.cell_data.get("gmsh:physical")
     volume = 0.0
