@@ -7,9 +7,9 @@
 Each rung meshes the preset with ``edge_mesh="aniso"`` (gmsh at the mesh and
 channel sizes, then mmg3d: the edge size across the singular edges at the
 edge, growing with the distance, the channel size along them) and solves it
-at the loads.  With three rungs or more, a rung halving the edge size each
-time, it prints the observed order and the Richardson limit of F at each load
-from the three finest rungs, and each rung's error against it.  One CSV row
+at the loads.  With three rungs or more (coarse to fine), it prints the
+observed order and the Richardson limit of F at each load from the three
+finest rungs (cupflow.convergence's), and each rung's error against it.  One CSV row
 per rung and load goes to ``--out``.  Figures go to docs/performance.md.
 """
 
@@ -17,23 +17,14 @@ from __future__ import annotations
 
 import argparse
 import csv
-import math
 import sys
 import tempfile
 from pathlib import Path
 
 from cupflow import PRESETS, Fidelity
+from cupflow.convergence import observed_order, richardson
 from cupflow.errors import CupflowError
 from cupflow.solve import solve
-
-
-def richardson(f: list[float], ratio: float = 2.0) -> tuple[float, float] | None:
-    """Order and limit from three values on rungs refined by ``ratio`` (coarse to fine); None if not monotone."""
-    d1, d2 = f[1] - f[0], f[2] - f[1]
-    if d1 == 0 or d2 == 0 or d1 * d2 < 0 or abs(d2) >= abs(d1):
-        return None
-    order = math.log(abs(d1 / d2)) / math.log(ratio)
-    return order, f[2] + d2 / (ratio**order - 1)
 
 
 def summarize(rows: list[dict], loads: list[float]) -> None:
@@ -44,13 +35,13 @@ def summarize(rows: list[dict], loads: list[float]) -> None:
         if len(series) < 3:
             print(f"F({p:g}): {len(series)} rung(s) solved, too few for an estimate")
             continue
+        h = [he for he, _ in series[-3:]]
         f = [v for _, v in series[-3:]]
-        ratios = {round(series[i][0] / series[i + 1][0], 6) for i in range(len(series) - 3, len(series) - 1)}
-        est = richardson(f, ratios.pop()) if len(ratios) == 1 else None
-        if est is None:
+        order = observed_order(h, f)
+        if order is None:
             print(f"F({p:g}): no credible order over the three finest rungs {f}")
             continue
-        order, limit = est
+        limit = richardson(h, f, order)
         errs = ", ".join(f"{he:g}: {100 * (v - limit) / limit:+.2f} %" for he, v in series)
         print(f"F({p:g}): order {order:.2f} in the edge size, Richardson {limit:.6f} N; errors {errs}")
 
