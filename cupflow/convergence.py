@@ -497,6 +497,7 @@ def convergence_study(
                         h_channel=lv.h_channel,
                         h_edge=lv.edge_size,
                         edge_mesh=fid.edge_mesh,
+                        rim_size=fid.rim_size,
                     )
                     mesh_info = {k: v for k, v in info.to_dict().items() if k != "mesh_s"}
                     mesh_s = info.seconds

@@ -31,7 +31,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from cupflow.errors import MeshError
-from cupflow.labels import BASE, SURFACES, VOLUMES
+from cupflow.labels import BASE, CHAMBER, SURFACES, VOLUMES
 
 #: Growth of the across-edge size with the distance from the edge:
 #: h_n = h_edge + grade * d.  1.0 makes an element about as large as its
@@ -51,13 +51,17 @@ EDGE_ANISO_HGRAD = 2.0
 #: mmg3d's ridge angle (degrees): the cup's edges are 90 degrees.
 EDGE_ANISO_RIDGE_DEG = 40.0
 
+#: Samples that compete for the size at a point when the edges have different sizes.
+EDGE_ANISO_NEIGHBOURS = 8
+
 
 @dataclass(frozen=True)
 class EdgeSamples:
-    """Points along the singular edges, a unit tangent at each."""
+    """Points along the singular edges, a unit tangent and the across size (mm) at each."""
 
     points: np.ndarray  # (n, 3)
     tangents: np.ndarray  # (n, 3)
+    sizes: np.ndarray  # (n,)
 
     @cached_property
     def tree(self) -> cKDTree:
@@ -110,10 +114,26 @@ def singular_segments(
     return pairs[i[keep]]
 
 
-def sample_segments(points: np.ndarray, segments: np.ndarray, step: float) -> EdgeSamples:
-    """Points at most ``step`` mm apart along the segments, with their unit tangents."""
+def rim_segments(segments: np.ndarray, tris: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Which of ``segments`` lie on the chamber's rim: every face at them is a chamber wall
+    (the ceiling and the seal wall's inside).  A boolean per segment."""
+    n = int(max(tris.max(), segments.max())) + 1
+    pairs = np.sort(np.vstack([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1).astype(np.int64)
+    key = pairs[:, 0] * n + pairs[:, 1]
+    not_chamber = np.tile(labels != CHAMBER, 3)
+    seg = np.sort(segments, axis=1).astype(np.int64)
+    want = seg[:, 0] * n + seg[:, 1]
+    return np.isin(want, key[~not_chamber]) & ~np.isin(want, key[not_chamber])
+
+
+def sample_segments(
+    points: np.ndarray, segments: np.ndarray, step: float, sizes: np.ndarray | float = 0.0
+) -> EdgeSamples:
+    """Points at most ``step`` mm apart along the segments, with their unit tangents and the
+    across size ``sizes`` (one per segment, or one for all)."""
     if not len(segments):
         raise MeshError("no singular edge to refine along.")
+    sizes = np.broadcast_to(np.asarray(sizes, dtype=float), (len(segments),))
     a, b = points[segments[:, 0]], points[segments[:, 1]]
     length = np.linalg.norm(b - a, axis=1)
     n = np.maximum(2, np.ceil(length / step).astype(int) + 1)
@@ -121,7 +141,7 @@ def sample_segments(points: np.ndarray, segments: np.ndarray, step: float) -> Ed
     start = np.repeat(np.cumsum(n) - n, n)
     s = (np.arange(n.sum()) - start) / (n[seg] - 1)
     pts = a[seg] + s[:, None] * (b - a)[seg]
-    return EdgeSamples(pts, ((b - a) / length[:, None])[seg])
+    return EdgeSamples(pts, ((b - a) / length[:, None])[seg], sizes[seg])
 
 
 def vertex_sizes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
@@ -137,15 +157,30 @@ def edge_metric(
     points: np.ndarray,
     edges: EdgeSamples,
     background: tuple[cKDTree, np.ndarray],
-    h_edge: float,
+    h_edge: float | None,
     h_along: float,
     grade: float = EDGE_ANISO_GRADE,
 ) -> np.ndarray:
-    """The metric of the module's docstring at ``points``: (n, 3, 3) symmetric tensors."""
-    dist, j = edges.tree.query(points)
-    t = edges.tangents[j]
+    """The metric of the module's docstring at ``points``: (n, 3, 3) symmetric tensors.
+
+    ``h_edge`` is the across size at the edge, or None for each sample's own
+    (``edges.sizes``); then the nearest :data:`EDGE_ANISO_NEIGHBOURS` samples
+    compete, and the one giving the smallest size sets it and the tangent.
+    """
     h_bg = background[1][background[0].query(points)[1]]
-    hn = np.minimum(h_bg, h_edge + grade * dist)
+    if h_edge is None:
+        k = min(EDGE_ANISO_NEIGHBOURS, len(edges.points))
+        dist, jj = edges.tree.query(points, k=k)
+        dist, jj = dist.reshape(len(points), k), jj.reshape(len(points), k)
+        size = edges.sizes[jj] + grade * dist
+        best = np.argmin(size, axis=1)
+        rows = np.arange(len(points))
+        j, hn = jj[rows, best], size[rows, best]
+    else:
+        dist, j = edges.tree.query(points)
+        hn = h_edge + grade * dist
+    t = edges.tangents[j]
+    hn = np.minimum(h_bg, hn)
     ht = np.minimum(h_bg, np.maximum(h_along, hn))
     a = 1.0 / ht**2 - 1.0 / hn**2
     m = a[:, None, None] * t[:, :, None] * t[:, None, :]
@@ -207,11 +242,13 @@ def adapt_to_edges(
     h_along: float,
     grade: float = EDGE_ANISO_GRADE,
     passes: int = EDGE_ANISO_PASSES,
+    rim_size: float | None = None,
 ) -> dict[str, Any]:
     """Remesh the MSH 2.2 mesh at ``path`` in place to the anisotropic edge metric.
 
     The singular edges are those of the mesh read (:func:`singular_segments`),
-    sampled ``h_edge / 2`` apart.  Returns the counts (vertices, tetrahedra,
+    sampled ``h_edge / 2`` apart.  ``rim_size`` (default: ``h_edge``) is the
+    across size at the chamber's rim (:func:`rim_segments`) instead.  Returns the counts (vertices, tetrahedra,
     triangles) and the seconds taken.  Raises MeshError when mmg3d fails or
     loses a label.
     """
@@ -221,11 +258,16 @@ def adapt_to_edges(
         raise MeshError(f"the anisotropic edge refinement needs mmgpy (pip install mmgpy): {err}") from err
     t0 = time.perf_counter()
     points, tets, tref, tris, fref = read_msh(path)
-    edges = sample_segments(points, singular_segments(points, tets, tris, fref), h_edge / 2)
+    segments = singular_segments(points, tets, tris, fref)
+    sizes: np.ndarray | float = h_edge
+    if rim_size is not None and rim_size != h_edge:
+        sizes = np.where(rim_segments(segments, tris, fref), rim_size, h_edge)
+    edges = sample_segments(points, segments, h_edge / 2, sizes)
+    across = None if isinstance(sizes, np.ndarray) else h_edge
     labels = set(np.unique(fref).tolist())
     background = (cKDTree(points), vertex_sizes(points, tets))
     for k in range(passes):
-        metric = edge_metric(points, edges, background, h_edge, h_along, grade)
+        metric = edge_metric(points, edges, background, across, h_along, grade)
         mesh = MmgMesh3D()
         mesh.set_mesh_size(vertices=len(points), tetrahedra=len(tets), triangles=len(tris))
         mesh.set_vertices(np.ascontiguousarray(points, dtype=np.float64))

@@ -468,6 +468,7 @@ def build_cup_mesh(
     threads: int = 1,
     h_edge: float | None = None,
     edge_mesh: str = "iso",
+    rim_size: float | None = None,
 ) -> MeshInfo:
     """Mesh the rigid-substrate cup of ``design`` (MODEL.md section 3) into ``out_path``.
 
@@ -491,14 +492,16 @@ def build_cup_mesh(
     ``edge_mesh="aniso"`` refines along the edges anisotropically instead
     (:mod:`cupflow.edges`): gmsh meshes at ``h`` / ``h_channel`` alone, then
     mmg3d remeshes to elements ``h_edge`` across the edges at the edge,
-    growing with the distance, and ``h_channel`` along them.
+    growing with the distance, and ``h_channel`` along them; ``rim_size``
+    (default ``h_edge``) across the chamber's rim.
     """
     hc = _check_sizes(h, h_channel)
     he = _check_edge(h, h_edge)
     if edge_mesh not in EDGE_MESHES:
         raise MeshError(f"edge_mesh {edge_mesh!r} is unknown; pick one of {', '.join(EDGE_MESHES)}.")
     if edge_mesh == "aniso" and he is not None:
-        return _build_aniso(design, out_path, h, hc, he, verbosity, simplify, curves, netgen, threads)
+        rim = None if rim_size is None else _check_edge(h, rim_size)
+        return _build_aniso(design, out_path, h, hc, he, verbosity, simplify, curves, netgen, threads, rim)
     dims = geometry.dimensions(design)
     dense = geometry.channel_polygon(design)
     t0 = time.perf_counter()
@@ -537,13 +540,14 @@ def _build_aniso(
     curves: str,
     netgen: bool,
     threads: int,
+    rim_size: float | None = None,
 ) -> MeshInfo:
     """gmsh at h / hc, then :func:`cupflow.edges.adapt_to_edges` along the singular edges."""
     from cupflow import edges
 
     t0 = time.perf_counter()
     info = build_cup_mesh(design, out_path, h, hc, verbosity, simplify, curves, netgen, threads)
-    counts = edges.adapt_to_edges(out_path, h_edge, min(hc, h))
+    counts = edges.adapt_to_edges(out_path, h_edge, min(hc, h), rim_size=rim_size)
     return replace(
         info,
         nodes=counts["vertices"],

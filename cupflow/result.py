@@ -91,6 +91,10 @@ class Fidelity:
     netgen: bool = True  # optimise the tetrahedra with Netgen after gmsh's own pass (False: gmsh's only, faster)
     quadrature: str = "default"  # linear stiffness: "default" (FreeFEM's rule) or "exact" (degree 2, cheaper)
     edge_mesh: str = "iso"  # edge refinement: "iso" (gmsh) or "aniso" (mmg3d, edge_size across only)
+    # aniso only: the across size at the chamber's rim (None: edge_size).  Resolved below about
+    # 0.15 mm the rim's compressed corner folds onto itself (no self-contact in the model) and
+    # Newton stalls there at high loads (docs/performance.md, "The chamber's rim")
+    rim_size: float | None = None
 
     def __post_init__(self) -> None:
         if self.name not in FIDELITIES:
@@ -117,16 +121,18 @@ class Fidelity:
             raise DesignError(f"edge_mesh {self.edge_mesh!r} is unknown; pick one of {', '.join(EDGE_MESHES)}.")
         if self.edge_mesh == "aniso" and self.edge_size is None:
             raise DesignError("edge_mesh 'aniso' refines along the edges: give an edge_size too.")
+        if self.rim_size is not None and self.edge_mesh != "aniso":
+            raise DesignError(f"rim_size = {self.rim_size!r} applies to edge_mesh 'aniso' only.")
         if self.quadrature != "default" and self.name != "linear":
             raise DesignError(f"quadrature {self.quadrature!r} applies to the linear fidelity only, not {self.name!r}.")
-        for name in ("mesh_size", "channel_size", "edge_size"):
+        for name in ("mesh_size", "channel_size", "edge_size", "rim_size"):
             v = getattr(self, name)
             if v is None:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise DesignError(f"{name} = {v!r} must be a positive number of mm.")
             # across the edges only, the anisotropic refinement affords smaller sizes
-            low = 0.01 if name == "edge_size" and self.edge_mesh == "aniso" else 0.05
+            low = 0.01 if name in ("edge_size", "rim_size") and self.edge_mesh == "aniso" else 0.05
             if v < low or v > 20:
                 raise DesignError(f"{name} = {v:g} mm is outside the allowed range {low:g} to 20 mm.")
             object.__setattr__(self, name, float(v))
@@ -142,8 +148,9 @@ class Fidelity:
 
     def params(self) -> dict[str, Any]:
         """What decides the numbers; ``edge_size`` only when set, ``netgen`` only when off,
-        ``quadrature`` and ``edge_mesh`` only when not the default (the ids of cases made before those options
-        existed stay as they were); the solver by the numbers it gives (:data:`SAME_NUMBERS_AS`)."""
+        ``quadrature``, ``edge_mesh`` and ``rim_size`` only when not the default (the ids of cases
+        made before those options existed stay as they were); the solver by the numbers it
+        gives (:data:`SAME_NUMBERS_AS`)."""
         d = asdict(self)
         d["solver"] = SAME_NUMBERS_AS.get(d["solver"], d["solver"])
         if d["edge_size"] is None:
@@ -154,6 +161,8 @@ class Fidelity:
             del d["quadrature"]
         if d["edge_mesh"] == "iso":
             del d["edge_mesh"]
+        if d["rim_size"] is None or d["rim_size"] == d.get("edge_size"):
+            del d["rim_size"]
         return d
 
 

@@ -591,7 +591,16 @@ def solve(
                 raise DesignError(f"edge_mesh {fidelity.edge_mesh!r} is for the rigid substrate only; use 'iso'.")
             info = build_soft_mesh(design, substrate, path, h=h, h_channel=hc, h_edge=he, netgen=ng)
         else:
-            info = build_cup_mesh(design, path, h=h, h_channel=hc, h_edge=he, netgen=ng, edge_mesh=fidelity.edge_mesh)
+            info = build_cup_mesh(
+                design,
+                path,
+                h=h,
+                h_channel=hc,
+                h_edge=he,
+                netgen=ng,
+                edge_mesh=fidelity.edge_mesh,
+                rim_size=fidelity.rim_size,
+            )
         if fidelity.name == "hyperelastic":
             return _hyperelastic(design, loads_l, fidelity, wd, keep, templates, timeout, info, t0, slab_factor)
         report.mesh.update(info.to_dict())

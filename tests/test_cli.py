@@ -88,6 +88,23 @@ def test_designs_missing_spec():
         (["--preset", "design1", "--fidelity", "magic"], 2, "'magic' is not one of"),
         (["--preset", "design1", "--edge-mesh", "hex"], 2, "'hex' is not one of"),
         (["--preset", "design1", "--mesh-size", "2", "--edge-mesh", "aniso"], 1, "give an edge_size"),
+        (["--preset", "design1", "--mesh-size", "2", "--rim-size", "0.25"], 1, "applies to edge_mesh 'aniso' only"),
+        (
+            [
+                "--preset",
+                "design1",
+                "--mesh-size",
+                "2",
+                "--edge-size",
+                "0.05",
+                "--edge-mesh",
+                "aniso",
+                "--rim-size",
+                "0",
+            ],
+            1,
+            "rim_size = 0.0 must be a positive number",
+        ),
         (
             [
                 "--preset",

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from test_mesh import boundary_faces, read_msh22, references
 
 from cupflow import edges, geometry
@@ -77,6 +78,40 @@ def test_singular_segments_are_the_rim_the_base_ellipses_and_the_channel_edges(p
     assert np.any(labels == BASE)
 
 
+def test_rim_segments_are_the_chamber_rim_alone(plain):
+    points, tets, _tref, tris, labels = edges.read_msh(plain)
+    seg = edges.singular_segments(points, tets, tris, labels)
+    rim = edges.rim_segments(seg, tris, labels)
+    dims = geometry.dimensions(DESIGN)
+    a, b = points[seg[:, 0]], points[seg[:, 1]]
+    mid, length = (a + b) / 2, np.linalg.norm(b - a, axis=1)
+    assert np.allclose(mid[rim, 2], DESIGN.H4) and np.allclose(a[rim, 2], b[rim, 2])
+    assert np.allclose(np.hypot(mid[rim, 0] / dims.a, mid[rim, 1] / dims.b), 1, atol=0.01)
+    assert float(length[rim].sum()) == pytest.approx(ellipse_perimeter(dims.a, dims.b), rel=5e-3)
+    # the base ring's inner ellipse lies under the rim but is not on it
+    assert not np.any(rim & (np.abs(mid[:, 2]) < 1e-9))
+
+
+def test_edge_metric_takes_the_smallest_of_the_nearby_edges_sizes():
+    """Two parallel edges 1 mm apart with across sizes 0.05 and 0.4: the size at a point is the
+    smaller of size + distance over both, and its tangent is that edge's."""
+    x = np.linspace(0.0, 10.0, 101)
+    pts = np.vstack([np.c_[x, 0 * x, 0 * x], np.c_[x, 0 * x, 0 * x + 1.0]])
+    tang = np.vstack([np.tile([1.0, 0, 0], (101, 1)), np.tile([0, 1.0, 0], (101, 1))])
+    samples = edges.EdgeSamples(pts, tang, np.r_[np.full(101, 0.05), np.full(101, 0.4)])
+    q = np.array([[5.0, 0, 0.1], [5.0, 0, 0.7], [5.0, 0, 0.95]])
+    bg = (cKDTree(np.array([[5.0, 0, 0.5]])), np.array([3.0]))
+    m = edges.edge_metric(q, samples, bg, None, 2.0, grade=1.0)
+    # across (z) sizes: 0.05 + 0.1 from the fine edge; min(0.05 + 0.7, 0.4 + 0.3) and 0.4 + 0.05 from the coarse
+    hz = 1 / np.sqrt(m[:, 2, 2])
+    assert np.allclose(hz, [0.15, 0.7, 0.45])
+    # along each edge's own tangent: 2 mm (x for the fine edge's point, y for the coarse's)
+    assert 1 / np.sqrt(m[0, 0, 0]) == pytest.approx(2.0) and 1 / np.sqrt(m[2, 1, 1]) == pytest.approx(2.0)
+    # one size for all (the default) is the old metric
+    same = edges.edge_metric(q, samples, bg, 0.05, 2.0, grade=1.0)
+    assert np.allclose(1 / np.sqrt(same[:, 2, 2]), [0.15, 0.35, 0.1])  # the nearest edge, at 0.05
+
+
 def test_sample_segments_spacing_and_tangents():
     points = np.array([[0.0, 0, 0], [1.0, 0, 0], [1.0, 2.0, 0]])
     s = edges.sample_segments(points, np.array([[0, 1], [1, 2]]), 0.1)
@@ -110,30 +145,49 @@ def test_aniso_mesh_is_labelled_conforming_and_keeps_the_volume(aniso):
     assert areas["chamber"] == pytest.approx(ref["chamber"], rel=1.2e-3 * H**2)
 
 
+def rim_edge_lengths(path) -> tuple[np.ndarray, np.ndarray]:
+    """Lengths of the mesh edges within HE of the chamber's rim: those along it, those across it."""
+    dims = geometry.dimensions(DESIGN)
+    xyz, tets, _tris, _tags = read_msh22(path)
+    pairs = np.unique(np.sort(np.vstack([tets[:, [i, j]] for i in range(4) for j in range(i + 1, 4)]), 1), axis=0)
+    a, b = xyz[pairs[:, 0]], xyz[pairs[:, 1]]
+    mid, v = (a + b) / 2, b - a
+    near = (np.abs(mid[:, 2] - DESIGN.H4) < HE) & (
+        np.abs(np.hypot(mid[:, 0] / dims.a, mid[:, 1] / dims.b) - 1) < HE / dims.a
+    )
+    tangent = np.stack([-mid[:, 1] * dims.a / dims.b, mid[:, 0] * dims.b / dims.a, 0 * mid[:, 0]], axis=1)
+    tangent /= np.linalg.norm(tangent, axis=1)[:, None]
+    length = np.linalg.norm(v, axis=1)
+    cos = np.abs(np.einsum("ij,ij->i", v, tangent)) / length
+    return length[near & (cos > 0.9)], length[near & (cos < 0.3)]
+
+
 def test_aniso_elements_are_thin_across_the_rim_and_long_along_it(aniso):
     """At the chamber's rim the edges across it are about h_edge, those along it about h_channel."""
-    dims = geometry.dimensions(DESIGN)
-
-    def split(path):
-        xyz, tets, _tris, _tags = read_msh22(path)
-        pairs = np.unique(np.sort(np.vstack([tets[:, [i, j]] for i in range(4) for j in range(i + 1, 4)]), 1), axis=0)
-        a, b = xyz[pairs[:, 0]], xyz[pairs[:, 1]]
-        mid, v = (a + b) / 2, b - a
-        near = (np.abs(mid[:, 2] - DESIGN.H4) < HE) & (
-            np.abs(np.hypot(mid[:, 0] / dims.a, mid[:, 1] / dims.b) - 1) < HE / dims.a
-        )
-        tangent = np.stack([-mid[:, 1] * dims.a / dims.b, mid[:, 0] * dims.b / dims.a, 0 * mid[:, 0]], axis=1)
-        tangent /= np.linalg.norm(tangent, axis=1)[:, None]
-        length = np.linalg.norm(v, axis=1)
-        cos = np.abs(np.einsum("ij,ij->i", v, tangent)) / length
-        return length[near & (cos > 0.9)], length[near & (cos < 0.3)]
-
-    along, across = split(aniso[0])
+    along, across = rim_edge_lengths(aniso[0])
     assert len(along) > 20 and len(across) > 20
     assert np.median(across) < 2.0 * HE
     assert np.median(along) > 0.5 * HC
     assert np.median(along) > 1.6 * np.median(across)  # 0.74 against 0.36 mm when written
     assert np.median(along) > 3 * HE  # the isotropic refinement's would be about HE
+
+
+def test_aniso_rim_size_coarsens_the_rim_alone(aniso, tmp_path):
+    """rim_size = 3 HE: the rim's elements grow, the channel's edges keep HE (fewer elements)."""
+    path = tmp_path / "rim.msh"
+    info = build_cup_mesh(DESIGN, path, h=H, h_channel=HC, h_edge=HE, edge_mesh="aniso", rim_size=3 * HE)
+    along, across = rim_edge_lengths(path)
+    along0, across0 = rim_edge_lengths(aniso[0])
+    # far fewer (and longer) edges within HE of the rim
+    assert len(along) + len(across) < 0.5 * (len(along0) + len(across0))
+    assert info.tetrahedra < aniso[1].tetrahedra
+    # the channel's edges are refined as before: edges this short near its floor outline
+    xyz, tets, _tris, _tags = read_msh22(path)
+    z_floor = DESIGN.H4 + DESIGN.H3
+    pairs = np.unique(np.sort(np.vstack([tets[:, [i, j]] for i in range(4) for j in range(i + 1, 4)]), 1), axis=0)
+    mid = (xyz[pairs[:, 0]] + xyz[pairs[:, 1]]) / 2
+    length = np.linalg.norm(xyz[pairs[:, 0]] - xyz[pairs[:, 1]], axis=1)
+    assert np.percentile(length[np.abs(mid[:, 2] - z_floor) < HE], 5) < 1.5 * HE
 
 
 def test_aniso_mesh_solves_with_every_label(tmp_path):
@@ -169,5 +223,13 @@ def test_edge_mesh_option_is_checked():
         Fidelity(name="hyperelastic", mesh_size=2, edge_size=0.025)
     with pytest.raises(DesignError, match=r"edge_size = 0\.005 mm is outside the allowed range 0\.01"):
         Fidelity(name="hyperelastic", mesh_size=2, edge_size=0.005, edge_mesh="aniso")
+    # the rim's own size: aniso only, in the ids only when it differs from edge_size
+    kw = dict(name="hyperelastic", mesh_size=2, channel_size=1, edge_size=0.05, edge_mesh="aniso")
+    assert Fidelity(**kw, rim_size=0.25).params()["rim_size"] == 0.25
+    assert "rim_size" not in Fidelity(**kw, rim_size=0.05).params()
+    with pytest.raises(DesignError, match="applies to edge_mesh 'aniso' only"):
+        Fidelity(name="hyperelastic", mesh_size=2, edge_size=0.1, rim_size=0.25)
+    with pytest.raises(DesignError, match=r"rim_size = 0\.001 mm is outside the allowed range 0\.01"):
+        Fidelity(**kw, rim_size=0.001)
     with pytest.raises(MeshError, match="edge_mesh 'hex'"):
         build_cup_mesh(DESIGN, "/nonexistent/x.msh", h=2.0, h_edge=0.5, edge_mesh="hex")

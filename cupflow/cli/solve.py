@@ -78,6 +78,13 @@ def parse_extent(text: str) -> float | None:
     "growing with the distance, the channel size along them (mmg3d; rigid substrate).",
 )
 @click.option(
+    "--rim-size",
+    type=float,
+    default=None,
+    help="With --edge-mesh aniso: the size across the chamber's rim in mm (default: the edge size). "
+    "0.25 lets a design whose rim folds at high loads (design1 at 16 kPa) solve.",
+)
+@click.option(
     "--element",
     type=click.Choice(ELEMENTS),
     default="p2p1",
@@ -140,6 +147,7 @@ def solve(
     channel_size,
     edge_size,  # type: ignore[no-untyped-def]
     edge_mesh,
+    rim_size,
     element,
     solver,
     substrate,
@@ -173,6 +181,8 @@ def solve(
     if edge_size is not None:
         fid_kwargs["edge_size"] = edge_size
     fid_kwargs["edge_mesh"] = edge_mesh
+    if rim_size is not None:
+        fid_kwargs["rim_size"] = rim_size
     fid = Fidelity(**fid_kwargs)
     sub = Substrate(kind=substrate)
     if substrate == "soft":
