@@ -2,15 +2,17 @@
 
     python benchmarks/edge_mesh.py --preset design3 --edge-sizes 0.1,0.05,0.025
     python benchmarks/edge_mesh.py --preset design1 --edge-sizes 0.1 --fidelity hyperelastic --out DIR
+    python benchmarks/edge_mesh.py --preset design1 --edge-sizes 0.1,0.05 --rim-size 0.25
     python benchmarks/edge_mesh.py --summarize DIR/edge_mesh_design3.csv
 
 Each rung meshes the preset with ``edge_mesh="aniso"`` (gmsh at the mesh and
 channel sizes, then mmg3d: the edge size across the singular edges at the
-edge, growing with the distance, the channel size along them) and solves it
-at the loads.  With three rungs or more (coarse to fine), it prints the
-observed order and the Richardson limit of F at each load from the three
-finest rungs (cupflow.convergence's), and each rung's error against it.  One CSV row
-per rung and load goes to ``--out``.  Figures go to docs/performance.md.
+edge, growing with the distance, the channel size along them; ``--rim-size``
+fixed across the chamber's rim on every rung) and solves it at the loads.
+With three rungs or more (coarse to fine), it prints the observed order and
+the Richardson limit of F at each load from the three finest rungs
+(cupflow.convergence's), and each rung's error against it.  One CSV row per
+rung and load goes to ``--out``.  Figures go to docs/performance.md.
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--edge-sizes", default="0.1,0.05,0.025", help="coarse to fine, mm, comma separated")
     ap.add_argument("--loads", default="2,9,16")
     ap.add_argument("--solver", default="mumps-single-ooc")
+    ap.add_argument("--rim-size", type=float, default=None, help="across size at the chamber's rim, mm (every rung)")
     ap.add_argument("--out", default=None, help="folder for edge_mesh_<preset>.csv")
     ap.add_argument(
         "--summarize", default=None, metavar="CSV", help="print the summary of a written CSV, solve nothing"
@@ -72,7 +75,9 @@ def main(argv: list[str] | None = None) -> int:
     loads = [float(x) for x in args.loads.split(",")]
     rungs = [float(x) for x in args.edge_sizes.split(",")]
     rows = []
-    print(f"{args.preset}, {args.fidelity}, aniso edges, mesh {args.mesh_size:g} / channel {args.channel_size:g} mm")
+    rim = f", rim {args.rim_size:g}" if args.rim_size else ""
+    sizes = f"mesh {args.mesh_size:g} / channel {args.channel_size:g} mm{rim}"
+    print(f"{args.preset}, {args.fidelity}, aniso edges, {sizes}")
     print(f"{'edge mm':>8} {'unknowns':>9} {'mesh s':>7} {'FreeFEM s':>9} {'peak GB':>7}  F N per load (status)")
     for he in rungs:
         fid = Fidelity(
@@ -82,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
             edge_size=he,
             edge_mesh="aniso",
             solver=args.solver,
+            rim_size=args.rim_size,
         )
         with tempfile.TemporaryDirectory(prefix="cupflow-edge-") as wd:
             try:
