@@ -22,11 +22,14 @@ Entry points:
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
 import os
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Iterable, Sequence
@@ -121,6 +124,32 @@ class Run:
     timed_out: bool = False
 
 
+#: Linux's prctl option that sends a signal to a child when its parent dies.
+_PR_SET_PDEATHSIG = 1
+_LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
+
+
+def _die_with_parent(parent: int) -> None:
+    """In the child before ``exec``: SIGKILL when the parent dies (Linux), so FreeFEM never
+    outlives a killed worker; it exits at once if the parent is already gone."""
+    if _LIBC is not None:
+        _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def _kill(proc: subprocess.Popen[bytes]) -> None:
+    """Kill the child's process group (its session) and reap it."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    try:
+        os.wait4(proc.pid, 0)
+    except ChildProcessError:
+        pass
+
+
 def run_freefem(
     workdir: str | os.PathLike[str],
     script: str = SCRIPT_FILE,
@@ -134,7 +163,9 @@ def run_freefem(
     the child had before ``exec``, a copy of this (Python) process, which hid
     the peak of every solve smaller than its parent.  ``ru_maxrss`` is the
     fallback where ``/proc`` is missing.  On timeout the child's process group
-    is killed.
+    is killed; so it is when this call is interrupted (Ctrl-C, which the child,
+    in its own session, does not see; or any other exception), and the child
+    dies with this process if it is killed (Linux: ``PR_SET_PDEATHSIG``).
     """
     ff = ff or tools.freefem()
     wd = Path(workdir)
@@ -151,27 +182,32 @@ def run_freefem(
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
+                preexec_fn=functools.partial(_die_with_parent, os.getpid()),
             )
         except OSError as err:
             raise SolveError(f"could not start {ff.binary}: {err}") from err
         timed_out = False
         hwm_kb = 0
         name = Path(ff.binary).name[:15]  # the kernel's comm field: 15 characters
-        while True:
-            hwm_kb = max(hwm_kb, _vm_hwm_kb(proc.pid, name))
-            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
-            if pid == proc.pid:
-                break
-            if time.perf_counter() - t0 > limit:
-                timed_out = True
-                try:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                pid, status, usage = os.wait4(proc.pid, 0)
-                break
-            # often at first: a short script (a tiny one ends within 0.1 s) must be seen running
-            time.sleep(0.002 if time.perf_counter() - t0 < 1.0 else 0.02)
+        try:
+            while True:
+                hwm_kb = max(hwm_kb, _vm_hwm_kb(proc.pid, name))
+                pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+                if pid == proc.pid:
+                    break
+                if time.perf_counter() - t0 > limit:
+                    timed_out = True
+                    try:
+                        os.killpg(proc.pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+                    pid, status, usage = os.wait4(proc.pid, 0)
+                    break
+                # often at first: a short script (a tiny one ends within 0.1 s) must be seen running
+                time.sleep(0.002 if time.perf_counter() - t0 < 1.0 else 0.02)
+        except BaseException:
+            _kill(proc)
+            raise
     code = os.waitstatus_to_exitcode(status)
     proc.returncode = code  # reaped here: keep Popen from waiting again
     peak_kb = hwm_kb or usage.ru_maxrss

@@ -7,6 +7,12 @@ against numbers copied from cupflow's own output.
 from __future__ import annotations
 
 import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 from scipy.optimize import brentq
@@ -272,3 +278,50 @@ def test_peak_memory_is_freefem_s_own(tmp_path):
     del ballast
     assert peaks[0] < 200
     assert peaks[1] - peaks[0] == pytest.approx(320, rel=0.1)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+def test_freefem_does_not_outlive_its_caller(tmp_path, sig):
+    """FreeFEM runs in its own session (Ctrl-C does not reach it), so run_freefem kills it when
+    interrupted, and the kernel kills it when the caller dies (SIGTERM and SIGKILL run no Python)."""
+    (tmp_path / "spin.edp").write_text(
+        "real s = 0;\nfor (int i = 0; i < 2000000000; i++) s += i;\ncout << s << endl;\n"
+    )
+    code = (
+        "import signal, sys\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"  # as in a terminal
+        "from cupflow.solve import run_freefem\n"
+        f"run_freefem({str(tmp_path)!r}, 'spin.edp', timeout=600)\n"
+    )
+    caller = subprocess.Popen([sys.executable, "-c", code], cwd=Path(__file__).parent.parent)
+
+    def freefem_children() -> list[int]:
+        found = []
+        for status in Path("/proc").glob("[0-9]*/status"):
+            try:
+                fields = dict(line.split(":", 1) for line in status.read_text().splitlines() if ":" in line)
+            except OSError:
+                continue
+            if fields.get("PPid", "").strip() == str(caller.pid) and "FreeFem" in fields.get("Name", ""):
+                found.append(int(status.parent.name))
+        return found
+
+    deadline = time.monotonic() + 60
+    while not (children := freefem_children()) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert children, "FreeFEM never started"
+    os.kill(caller.pid, sig)
+    caller.wait(timeout=30)
+    deadline = time.monotonic() + 10
+    while any(Path(f"/proc/{pid}").exists() and _running(pid) for pid in children) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(Path(f"/proc/{pid}").exists() and _running(pid) for pid in children)
+
+
+def _running(pid: int) -> bool:
+    """Alive and not a zombie waiting to be reaped."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"
