@@ -248,9 +248,9 @@ def adapt_to_edges(
 
     The singular edges are those of the mesh read (:func:`singular_segments`),
     sampled ``h_edge / 2`` apart.  ``rim_size`` (default: ``h_edge``) is the
-    across size at the chamber's rim (:func:`rim_segments`) instead.  Returns the counts (vertices, tetrahedra,
-    triangles) and the seconds taken.  Raises MeshError when mmg3d fails or
-    loses a label.
+    across size at the chamber's rim (:func:`rim_segments`) instead.  Returns
+    the counts (vertices, tetrahedra, triangles) and the seconds taken.
+    Raises MeshError when mmg3d fails or loses a label.
     """
     try:
         from mmgpy import MmgMesh3D

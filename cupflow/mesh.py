@@ -500,7 +500,10 @@ def build_cup_mesh(
     if edge_mesh not in EDGE_MESHES:
         raise MeshError(f"edge_mesh {edge_mesh!r} is unknown; pick one of {', '.join(EDGE_MESHES)}.")
     if edge_mesh == "aniso" and he is not None:
-        rim = None if rim_size is None else _check_edge(h, rim_size)
+        rim = None
+        if rim_size is not None:
+            _check_edge(h, rim_size)  # a positive number of mm
+            rim = min(float(rim_size), h)  # at or above h: the rim at the bulk size
         return _build_aniso(design, out_path, h, hc, he, verbosity, simplify, curves, netgen, threads, rim)
     dims = geometry.dimensions(design)
     dense = geometry.channel_polygon(design)

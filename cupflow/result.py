@@ -91,9 +91,9 @@ class Fidelity:
     netgen: bool = True  # optimise the tetrahedra with Netgen after gmsh's own pass (False: gmsh's only, faster)
     quadrature: str = "default"  # linear stiffness: "default" (FreeFEM's rule) or "exact" (degree 2, cheaper)
     edge_mesh: str = "iso"  # edge refinement: "iso" (gmsh) or "aniso" (mmg3d, edge_size across only)
-    # aniso only: the across size at the chamber's rim (None: edge_size).  Resolved below about
-    # 0.15 mm the rim's compressed corner folds onto itself (no self-contact in the model) and
-    # Newton stalls there at high loads (docs/performance.md, "The chamber's rim")
+    # aniso only: the across size at the chamber's rim (None: edge_size).  Resolved finer than
+    # about 0.2 mm, design1's compressed rim folds onto itself at 11-15 kPa (no self-contact in
+    # the model) and Newton stalls (docs/performance.md, "design1 and the chamber's rim")
     rim_size: float | None = None
 
     def __post_init__(self) -> None:
