@@ -310,16 +310,23 @@ def test_freefem_does_not_outlive_its_caller(tmp_path, sig):
     while not (children := freefem_children()) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert children, "FreeFEM never started"
-    os.kill(caller.pid, sig)
-    caller.wait(timeout=30)
-    deadline = time.monotonic() + 10
-    while any(Path(f"/proc/{pid}").exists() and _running(pid) for pid in children) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert not any(Path(f"/proc/{pid}").exists() and _running(pid) for pid in children)
+    try:
+        os.kill(caller.pid, sig)
+        caller.wait(timeout=30)
+        deadline = time.monotonic() + 10
+        while any(_running(pid) for pid in children) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not any(_running(pid) for pid in children)
+    finally:  # a failure leaves no spinning FreeFEM behind
+        for pid in children:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
 
 
 def _running(pid: int) -> bool:
-    """Alive and not a zombie waiting to be reaped."""
+    """The process exists and is not a zombie waiting to be reaped."""
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
     except (OSError, IndexError):
