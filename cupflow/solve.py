@@ -22,6 +22,7 @@ Entry points:
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import math
@@ -138,16 +139,13 @@ def _die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def _kill(proc: subprocess.Popen[bytes]) -> None:
-    """Kill the child's process group (its session) and reap it."""
+def _kill(proc: subprocess.Popen[bytes]) -> tuple[int, int, Any]:
+    """Kill the child's process group (its session) and reap it: ``os.wait4``'s answer."""
     try:
         os.killpg(proc.pid, signal.SIGKILL)
     except ProcessLookupError:
         pass
-    try:
-        os.wait4(proc.pid, 0)
-    except ChildProcessError:
-        pass
+    return os.wait4(proc.pid, 0)
 
 
 def run_freefem(
@@ -197,16 +195,13 @@ def run_freefem(
                     break
                 if time.perf_counter() - t0 > limit:
                     timed_out = True
-                    try:
-                        os.killpg(proc.pid, signal.SIGKILL)
-                    except ProcessLookupError:
-                        pass
-                    pid, status, usage = os.wait4(proc.pid, 0)
+                    pid, status, usage = _kill(proc)
                     break
                 # often at first: a short script (a tiny one ends within 0.1 s) must be seen running
                 time.sleep(0.002 if time.perf_counter() - t0 < 1.0 else 0.02)
         except BaseException:
-            _kill(proc)
+            with contextlib.suppress(ChildProcessError):  # already reaped
+                _kill(proc)
             raise
     code = os.waitstatus_to_exitcode(status)
     proc.returncode = code  # reaped here: keep Popen from waiting again
