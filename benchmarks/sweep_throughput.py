@@ -44,6 +44,7 @@ def measure(
     timeout: float | None,
     sizes: tuple[float, float, float] | None = None,
     solver: str | None = None,
+    results: Path | None = None,
 ) -> dict[str, float | int | str]:
     study = load_study(spec)
     fid: str | Fidelity = fidelity
@@ -53,11 +54,18 @@ def measure(
         fid = Fidelity(name=fidelity, mesh_size=mesh_size, solver=solver)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.h5"
+        if results is not None:  # kept, one file per fidelity and worker count (a fresh sweep each)
+            out = results.with_name(f"{results.stem}_{fidelity}_j{workers}{results.suffix}")
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.unlink(missing_ok=True)
         plan = make_plan(study, out, fidelity=fid, mesh_size=mesh_size, sample=sample, seed=seed, timeout=timeout)
         t0 = time.perf_counter()
         summary = run_sweep(plan, out, workers=workers, progress=False)
         wall = time.perf_counter() - t0
+        df = read_results(out)
     designs = len(plan.designs)
+    # loads solved on the coarser rim after the first mesh's rim folded (Fidelity.rim_fallback)
+    fell_back = df[df["extras"].str.contains('"rim_fallback"', regex=False)]
     per_hour = designs / wall * 3600.0
     return {
         "fidelity": fidelity,
@@ -70,6 +78,9 @@ def measure(
         "full_study_s": len(study.designs) / per_hour * 3600.0,
         "full_designs": len(study.designs),
         "reason": summary.failures[0] if summary.failures else "",
+        "fallback_cases": len(fell_back),
+        "fallback_designs": fell_back["design"].nunique(),
+        "peak_GB": float(df["peak_memory_MB"].max()) / 1024.0 if df["peak_memory_MB"].notna().any() else float("nan"),
     }
 
 
@@ -86,7 +97,12 @@ def main() -> None:
     ap.add_argument("--solver", default=None, choices=SOLVERS, help="sparse solver (default: the fidelity's)")
     ap.add_argument("--two-stage", default=None, metavar="K,N", help="run the two-stage study: top K plus N sample")
     ap.add_argument("--refine-sizes", default=None, metavar="MESH:CHANNEL:EDGE", help="two-stage: stage 2's mesh")
-    ap.add_argument("--results", type=Path, default=None, help="two-stage: the results file to keep (resumes)")
+    ap.add_argument(
+        "--results",
+        type=Path,
+        default=None,
+        help="the results file to keep: two-stage, resumed; otherwise one fresh file per fidelity and worker count",
+    )
     args = ap.parse_args()
     if args.two_stage:
         two_stage(args)
@@ -95,14 +111,27 @@ def main() -> None:
     for fid in args.fidelities.split(","):
         for j in (int(w) for w in args.workers.split(",")):
             sizes = tuple(float(v) for v in args.sizes.split(":")) if args.sizes else None
-            r = measure(args.spec, fid, j, args.sample, args.seed, args.mesh_size, args.timeout, sizes, args.solver)  # type: ignore[arg-type]
+            r = measure(
+                args.spec,
+                fid,
+                j,
+                args.sample,
+                args.seed,
+                args.mesh_size,
+                args.timeout,
+                sizes,  # type: ignore[arg-type]
+                args.solver,
+                args.results,
+            )
             rows.append(r)
             if r["failed"] == r["cases"]:
                 print(f"{fid:>12}  -j {j}: every case failed ({r['reason']}); fidelity unavailable here")
                 break
             print(
                 f"{fid:>12}  -j {j}: {r['designs']} designs in {r['wall_s']:.1f} s = "
-                f"{r['designs_per_hour']:.0f} designs/h ({r['failed']} failed cases); "
+                f"{r['designs_per_hour']:.0f} designs/h ({r['failed']} failed cases, "
+                f"{r['fallback_cases']} on the fallback rim in {r['fallback_designs']} designs, "
+                f"peak {r['peak_GB']:.2f} GB a worker); "
                 f"all {r['full_designs']} designs: {format_duration(float(r['full_study_s']))}",
                 flush=True,
             )

@@ -31,15 +31,33 @@ EDGE_MESHES = ("iso", "aniso")
 P0_KPA = 101.325
 
 
-#: Production mesh sizes per fidelity (mm), the defaults of :class:`Fidelity`.
-#: linear: the cheapest level of the edge-graded convergence study whose F is
-#: within 2 % on the three presets at every load (docs/performance.md).
-#: hyperelastic: the same ladder's finest level.  No level of the hyperelastic
-#: study is within 2 % everywhere (design3 at 9 and 16 kPa converges slowly,
-#: driven by the edge size), so the default is the level with the smallest
-#: worst error, measured as it stands (docs/performance.md).
+#: Production mesh sizes per fidelity (mm), the defaults of :class:`Fidelity`:
+#: the cheapest setting whose F is within 2 % of the converged reference on the
+#: three presets at every load (docs/performance.md, "Production settings").
+#: linear: the edge-graded convergence study's level 1.19 / 0.595 / 0.297 mm
+#: (gmsh, isotropic).  hyperelastic: 2 mm in the bulk, 1 mm on the channel walls
+#: and 0.08 mm across the singular edges, anisotropic (mmg3d, the channel size
+#: along them, :data:`PRODUCTION_EDGE_MESH`), with the rim fallback of
+#: :data:`PRODUCTION_RIM_FALLBACK`.
 PRODUCTION: dict[str, dict[str, float | None]] = {
     "linear": {"mesh_size": 1.19, "channel_size": 0.595, "edge_size": 0.297},
+    "hyperelastic": {"mesh_size": 2.0, "channel_size": 1.0, "edge_size": 0.08},
+}
+
+#: The production edge refinement per fidelity (``edge_mesh`` left out).
+PRODUCTION_EDGE_MESH = {"linear": "iso", "hyperelastic": "aniso"}
+
+#: The production rim fallback (mm; ``rim_fallback`` left out, aniso only): a load whose
+#: Newton walk breaks down where the rim folds (design1 at 16 kPa) is solved again with the
+#: rim this size across, the coarsest rim measured to change F by at most 1.5 %.
+PRODUCTION_RIM_FALLBACK = {"hyperelastic": 0.25}
+
+#: The isotropic production sizes (``edge_mesh="iso"`` with the sizes left out): the
+#: hyperelastic fidelity on the soft substrate, which has no anisotropic path, and any
+#: isotropic solve at production.  hyperelastic: the isotropic study's level with the
+#: smallest worst error (3.6-4.2 % off on design3, docs/performance.md).
+PRODUCTION_ISO: dict[str, dict[str, float | None]] = {
+    "linear": PRODUCTION["linear"],
     "hyperelastic": {"mesh_size": 1.19, "channel_size": 0.595, "edge_size": 0.297},
 }
 
@@ -90,23 +108,35 @@ class Fidelity:
     edge_size: float | None = None  # element size along the singular edges (None: no edge refinement)
     netgen: bool = True  # optimise the tetrahedra with Netgen after gmsh's own pass (False: gmsh's only, faster)
     quadrature: str = "default"  # linear stiffness: "default" (FreeFEM's rule) or "exact" (degree 2, cheaper)
-    edge_mesh: str = "iso"  # edge refinement: "iso" (gmsh) or "aniso" (mmg3d, edge_size across only)
+    # edge refinement: "iso" (gmsh) or "aniso" (mmg3d, edge_size across only); None: the
+    # fidelity's PRODUCTION_EDGE_MESH at the production sizes, else "iso"
+    edge_mesh: str = None  # type: ignore[assignment]
     # aniso only: the across size at the chamber's rim (None: edge_size).  Resolved finer than
     # about 0.2 mm, design1's compressed rim folds onto itself at 11-15 kPa (no self-contact in
     # the model) and Newton stalls (docs/performance.md, "design1 and the chamber's rim")
     rim_size: float | None = None
+    # aniso, hyperelastic only: when a load's Newton walk breaks down (an inverted element,
+    # divergence: what a folding rim gives), solve the loads not reached again on a mesh with
+    # this rim size; those results say so in their extras (``rim_fallback``).  None: no retry
+    rim_fallback: float | None = None
 
     def __post_init__(self) -> None:
         if self.name not in FIDELITIES:
             raise DesignError(f"fidelity {self.name!r} is unknown; pick one of {', '.join(FIDELITIES)}.")
         production = self.mesh_size is None
+        if self.edge_mesh is None:
+            object.__setattr__(self, "edge_mesh", PRODUCTION_EDGE_MESH[self.name] if production else "iso")
         if production:
-            prod = PRODUCTION[self.name]
+            prod = (PRODUCTION if self.edge_mesh == PRODUCTION_EDGE_MESH[self.name] else PRODUCTION_ISO)[self.name]
             object.__setattr__(self, "mesh_size", prod["mesh_size"])
             if self.channel_size is None:
                 object.__setattr__(self, "channel_size", prod["channel_size"])
             if self.edge_size is None:
                 object.__setattr__(self, "edge_size", prod["edge_size"])
+            fallback = PRODUCTION_RIM_FALLBACK.get(self.name)
+            rim = self.rim_size or self.edge_size
+            if self.edge_mesh == "aniso" and self.rim_fallback is None and fallback and rim and rim < fallback:
+                object.__setattr__(self, "rim_fallback", fallback)
         if self.element not in ELEMENTS:
             raise DesignError(f"element {self.element!r} is unknown; pick one of {', '.join(ELEMENTS)}.")
         if self.solver is None:
@@ -123,19 +153,40 @@ class Fidelity:
             raise DesignError("edge_mesh 'aniso' refines along the edges: give an edge_size too.")
         if self.rim_size is not None and self.edge_mesh != "aniso":
             raise DesignError(f"rim_size = {self.rim_size!r} applies to edge_mesh 'aniso' only.")
+        if self.rim_fallback is not None and (self.edge_mesh != "aniso" or self.name != "hyperelastic"):
+            raise DesignError(
+                f"rim_fallback = {self.rim_fallback!r} applies to the hyperelastic fidelity with edge_mesh "
+                "'aniso' only."
+            )
         if self.quadrature != "default" and self.name != "linear":
             raise DesignError(f"quadrature {self.quadrature!r} applies to the linear fidelity only, not {self.name!r}.")
-        for name in ("mesh_size", "channel_size", "edge_size", "rim_size"):
+        for name in ("mesh_size", "channel_size", "edge_size", "rim_size", "rim_fallback"):
             v = getattr(self, name)
             if v is None:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise DesignError(f"{name} = {v!r} must be a positive number of mm.")
             # across the edges only, the anisotropic refinement affords smaller sizes
-            low = 0.01 if name in ("edge_size", "rim_size") and self.edge_mesh == "aniso" else 0.05
+            low = 0.01 if name in ("edge_size", "rim_size", "rim_fallback") and self.edge_mesh == "aniso" else 0.05
             if v < low or v > 20:
                 raise DesignError(f"{name} = {v:g} mm is outside the allowed range {low:g} to 20 mm.")
             object.__setattr__(self, name, float(v))
+
+        if self.rim_fallback is not None and self.rim_fallback <= (self.rim_size or self.edge_size or 0.0):
+            raise DesignError(
+                f"rim_fallback = {self.rim_fallback:g} mm must be coarser than the rim's size, "
+                f"{self.rim_size or self.edge_size:g} mm: a retry on the same or a finer rim folds again."
+            )
+
+    def for_substrate(self, kind: str) -> Fidelity:
+        """The fidelity to solve on a ``kind`` substrate: the soft substrate has no anisotropic
+        path, so the anisotropic production default becomes the isotropic one there
+        (:data:`PRODUCTION_ISO`); any other fidelity is itself."""
+        if kind == "rigid" or self.edge_mesh != "aniso":
+            return self
+        if self == Fidelity(name=self.name, element=self.element, solver=self.solver):
+            return Fidelity(name=self.name, element=self.element, solver=self.solver, edge_mesh="iso")
+        return self
 
     @property
     def h_channel(self) -> float:
@@ -148,7 +199,7 @@ class Fidelity:
 
     def params(self) -> dict[str, Any]:
         """What decides the numbers; ``edge_size`` only when set, ``netgen`` only when off,
-        ``quadrature``, ``edge_mesh`` and ``rim_size`` only when not the default (the ids of cases
+        ``quadrature``, ``edge_mesh``, ``rim_size`` and ``rim_fallback`` only when not the default (the ids of cases
         made before those options existed stay as they were); the solver by the numbers it
         gives (:data:`SAME_NUMBERS_AS`)."""
         d = asdict(self)
@@ -163,6 +214,8 @@ class Fidelity:
             del d["edge_mesh"]
         if d["rim_size"] is None or d["rim_size"] == d.get("edge_size"):
             del d["rim_size"]
+        if d["rim_fallback"] is None:
+            del d["rim_fallback"]
         return d
 
 

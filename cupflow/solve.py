@@ -34,7 +34,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -609,6 +609,7 @@ def solve(
 
     soft = substrate.kind == "soft"
     slab_factor = substrate.stiffness_factor if soft else 1.0
+    fidelity = fidelity.for_substrate(substrate.kind)
     loads_l = _check_loads(loads)
     t0 = time.perf_counter()
     report = SolveReport(results=[])
@@ -633,7 +634,10 @@ def solve(
                 rim_size=fidelity.rim_size,
             )
         if fidelity.name == "hyperelastic":
-            return _hyperelastic(design, loads_l, fidelity, wd, keep, templates, timeout, info, t0, slab_factor)
+            report = _hyperelastic(design, loads_l, fidelity, wd, keep, templates, timeout, info, t0, slab_factor)
+            if fidelity.rim_fallback is not None:
+                report = _rim_fallback(design, fidelity, wd, keep, templates, timeout, report, t0)
+            return report
         report.mesh.update(info.to_dict())
         report.mesh.pop("mesh_s", None)
         report.mesh["h_channel"] = fidelity.h_channel
@@ -695,6 +699,92 @@ def _hyperelastic(
     report.mesh = {**info.to_dict(), "h_channel": fidelity.h_channel, **report.mesh}
     report.mesh.pop("mesh_s", None)
     report.timings["mesh_s"] = info.seconds
+    report.timings["total_s"] = time.perf_counter() - t0
+    return report
+
+
+#: Reason codes of a hyperelastic load whose Newton walk broke down with the smallest load
+#: step, what a folding rim gives (docs/performance.md, "design1 and the chamber's rim"); a
+#: limit point, a solver failure or a timeout is not retried on a coarser rim.
+FOLD_CODES = frozenset({"inversion", "diverged", "maxit", "step_budget"})
+
+#: The folder of the rim fallback's mesh and run, inside the design's work folder (and ``keep``).
+FALLBACK_DIR = "rim_fallback"
+
+
+def _rim_fallback(
+    design: Design,
+    fidelity: Fidelity,
+    wd: Path,
+    keep: str | os.PathLike[str] | None,
+    templates: str | os.PathLike[str] | None,
+    timeout: float | None,
+    report: SolveReport,
+    t0: float,
+) -> SolveReport:
+    """Solve the loads the first run could not reach (a fold, :data:`FOLD_CODES`) again on a
+    mesh whose rim is ``fidelity.rim_fallback`` mm across.
+
+    A load solved on the fallback mesh keeps its own mesh facts in ``extras["rim_fallback"]``
+    (the rim size, its mesh, why the first run failed); one that fails there too stays failed,
+    with both reasons.  The loads the first run solved keep its numbers.
+    """
+    from cupflow.mesh import build_cup_mesh
+
+    first = next((r for r in report.results if not r.ok), None)
+    if first is None or first.extras.get("reason_code") not in FOLD_CODES:
+        return report
+    retry = [r.p_in_kPa for r in report.results if not r.ok]
+    rim = fidelity.rim_fallback
+    assert rim is not None
+    fid = replace(fidelity, rim_size=rim, rim_fallback=None)
+    sub = wd / FALLBACK_DIR
+    sub.mkdir(exist_ok=True)
+    keep_sub = Path(keep) / FALLBACK_DIR if keep is not None else None
+    try:
+        info = build_cup_mesh(
+            design,
+            sub / render.MESH_FILE,
+            h=fid.mesh_size,
+            h_channel=fid.h_channel,
+            h_edge=fid.h_edge,
+            netgen=fid.netgen,
+            edge_mesh=fid.edge_mesh,
+            rim_size=rim,
+        )
+        second = _hyperelastic(design, retry, fid, sub, keep_sub, templates, timeout, info, time.perf_counter())
+    except (MeshError, SolveError) as err:
+        for r in report.results:
+            if not r.ok:
+                r.reason += f"; the retry with the rim at {rim:g} mm failed too: {err}"
+        report.timings["total_s"] = time.perf_counter() - t0
+        return report
+    by_p = {round(r.p_in_kPa, 9): r for r in second.results}
+    facts = {
+        "rim_size_mm": rim,
+        "first_reason": first.reason,
+        "unknowns": second.mesh.get("unknowns"),
+        "tetrahedra": second.mesh.get("tetrahedra"),
+        "mesh_s": second.timings.get("mesh_s"),
+        "freefem_s": second.timings.get("freefem_s"),
+    }
+    merged = []
+    for r in report.results:
+        again = by_p.get(round(r.p_in_kPa, 9)) if not r.ok else None
+        if again is None:
+            merged.append(r)
+        elif again.ok:
+            again.extras["rim_fallback"] = facts
+            merged.append(again)
+        else:
+            r.reason += f"; with the rim at {rim:g} mm: {again.reason}"
+            merged.append(r)
+    report.results = merged
+    for key in ("mesh_s", "freefem_s", "assembly_s", "factor_s"):
+        if key in second.timings and key in report.timings:
+            report.timings[key] += second.timings[key]
+    if second.peak_memory_MB is not None:
+        report.peak_memory_MB = max(report.peak_memory_MB or 0.0, second.peak_memory_MB)
     report.timings["total_s"] = time.perf_counter() - t0
     return report
 

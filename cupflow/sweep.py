@@ -194,6 +194,7 @@ def make_plan(
     if substrate is not None:
         sub = substrate if isinstance(substrate, Substrate) else Substrate(kind=substrate)
         study = replace(study, substrate=sub)
+    fid = fid.for_substrate(study.substrate.kind)
     designs = list(study.designs)
     if best_of is not None:
         designs = best_designs(best_of, designs, best)

@@ -90,6 +90,19 @@ def test_designs_missing_spec():
         (["--preset", "design1", "--mesh-size", "2", "--edge-mesh", "aniso"], 1, "give an edge_size"),
         (["--preset", "design1", "--mesh-size", "2", "--rim-size", "0.25"], 1, "applies to edge_mesh 'aniso' only"),
         (
+            ["--preset", "design1", "--mesh-size", "2", "--edge-size", "0.1", "--rim-fallback", "0.25"],
+            1,
+            "rim_fallback = 0.25 applies to the hyperelastic fidelity with edge_mesh 'aniso' only",
+        ),
+        (
+            [
+                *("--preset", "design1", "--fidelity", "hyperelastic", "--mesh-size", "2", "--edge-size", "0.3"),
+                *("--edge-mesh", "aniso", "--rim-fallback", "0.2"),
+            ],
+            1,
+            "rim_fallback = 0.2 mm must be coarser than the rim's size, 0.3 mm",
+        ),
+        (
             [
                 "--preset",
                 "design1",

@@ -233,3 +233,126 @@ def test_edge_mesh_option_is_checked():
         Fidelity(**kw, rim_size=0.001)
     with pytest.raises(MeshError, match="edge_mesh 'hex'"):
         build_cup_mesh(DESIGN, "/nonexistent/x.msh", h=2.0, h_edge=0.5, edge_mesh="hex")
+    # the rim fallback: hyperelastic aniso only, coarser than the rim, in the ids when set
+    assert Fidelity(**kw, rim_fallback=0.25).params()["rim_fallback"] == 0.25
+    assert "rim_fallback" not in Fidelity(**kw).params()
+    with pytest.raises(DesignError, match="applies to the hyperelastic fidelity with edge_mesh 'aniso' only"):
+        Fidelity(**{**kw, "name": "linear"}, rim_fallback=0.25)
+    with pytest.raises(DesignError, match="applies to the hyperelastic fidelity with edge_mesh 'aniso' only"):
+        Fidelity(name="hyperelastic", mesh_size=2, edge_size=0.1, rim_fallback=0.25)
+    with pytest.raises(DesignError, match=r"rim_fallback = 0\.2 mm must be coarser than the rim's size, 0\.25 mm"):
+        Fidelity(**kw, rim_size=0.25, rim_fallback=0.2)
+    with pytest.raises(DesignError, match=r"rim_fallback = 0\.05 mm must be coarser than the rim's size, 0\.05 mm"):
+        Fidelity(**kw, rim_fallback=0.05)
+    with pytest.raises(DesignError, match=r"rim_fallback = 30 mm is outside the allowed range"):
+        Fidelity(**kw, rim_fallback=30)
+
+
+class _FakeRuns:
+    """Stands in for the mesher and FreeFEM in ``solve``'s rim fallback (orchestration only):
+    the first run fails at ``fold_at`` kPa and above with ``code``; the fallback run (its
+    fidelity's rim at the fallback size) solves every load unless ``fallback_fails``."""
+
+    def __init__(self, code: str = "inversion", fold_at: float = 16.0, fallback_fails: bool = False):
+        self.code, self.fold_at, self.fallback_fails = code, fold_at, fallback_fails
+        self.calls: list[tuple[float | None, list[float]]] = []
+        self.meshes: list[float | None] = []
+
+    def mesh(self, design, path, **kw):
+        from cupflow.mesh import MeshInfo
+
+        self.meshes.append(kw.get("rim_size"))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("")
+        return MeshInfo(path=str(path), h=kw["h"], nodes=10, tetrahedra=20, triangles=30, seconds=1.0)
+
+    def run(self, design, loads, fidelity, wd, keep, templates, timeout, info, t0, slab_factor=1.0):
+        from cupflow.result import LoadResult, SolveReport
+
+        self.calls.append((fidelity.rim_size, list(loads)))
+        fallback = fidelity.rim_fallback is None
+        out = []
+        for p in loads:
+            if (fallback and not self.fallback_fails) or p < self.fold_at:
+                out.append(LoadResult(p_in_kPa=p, status="ok", dV_mm3=p, dP_kPa=-p, F_N=p * (2 if fallback else 1)))
+            elif p == self.fold_at:
+                why = "an element inverted" if not fallback else "Newton diverged"
+                out.append(LoadResult(p_in_kPa=p, status="failed", reason=why, extras={"reason_code": self.code}))
+            else:
+                out.append(LoadResult(p_in_kPa=p, status="failed", reason="an earlier load was not reached"))
+        rep = SolveReport(results=out, mesh={"unknowns": 500 if fallback else 1000, "tetrahedra": 7})
+        rep.timings = {"mesh_s": 1.0, "freefem_s": 10.0, "total_s": 11.0}
+        rep.peak_memory_MB = 300.0 if fallback else 200.0
+        return rep
+
+
+@pytest.fixture
+def fake_runs(monkeypatch):
+    import cupflow.mesh
+    import cupflow.solve
+
+    def install(**kw):
+        fake = _FakeRuns(**kw)
+        monkeypatch.setattr(cupflow.mesh, "build_cup_mesh", fake.mesh)
+        monkeypatch.setattr(cupflow.solve, "_hyperelastic", fake.run)
+        return fake
+
+    return install
+
+
+FALLBACK = Fidelity(
+    name="hyperelastic", mesh_size=2, channel_size=1, edge_size=0.1, edge_mesh="aniso", rim_fallback=0.25
+)
+
+
+def test_rim_fallback_solves_the_loads_not_reached_again_on_a_coarser_rim(fake_runs, tmp_path):
+    fake = fake_runs(fold_at=9.0)
+    report = solve(DESIGN, [2.0, 9.0, 16.0], fidelity=FALLBACK, workdir=tmp_path)
+    assert fake.meshes == [None, 0.25]  # the first mesh keeps the edge size at the rim
+    assert fake.calls == [(None, [2.0, 9.0, 16.0]), (0.25, [9.0, 16.0])]
+    r2, r9, r16 = report.results
+    assert [r.status for r in report.results] == ["ok", "ok", "ok"]
+    assert r2.F_N == 2.0 and "rim_fallback" not in r2.extras  # the first run's number stays
+    assert (r9.F_N, r16.F_N) == (18.0, 32.0)  # the fallback's
+    facts = r9.extras["rim_fallback"]
+    assert facts["rim_size_mm"] == 0.25 and facts["unknowns"] == 500
+    assert facts["first_reason"] == "an element inverted"
+    assert report.mesh["unknowns"] == 1000  # the first mesh's facts stay the report's
+    assert report.timings["freefem_s"] == 20.0 and report.timings["mesh_s"] == 2.0
+    assert report.peak_memory_MB == 300.0
+    assert (tmp_path / "rim_fallback").is_dir()
+
+
+@pytest.mark.parametrize("code", ["limit_point", "solver_error"])
+def test_rim_fallback_leaves_other_failures_alone(fake_runs, code):
+    fake = fake_runs(code=code)
+    report = solve(DESIGN, [2.0, 16.0], fidelity=FALLBACK)
+    assert len(fake.calls) == 1
+    assert [r.status for r in report.results] == ["ok", "failed"]
+
+
+def test_rim_fallback_that_fails_too_keeps_both_reasons(fake_runs):
+    fake = fake_runs(fold_at=9.0, fallback_fails=True)
+    report = solve(DESIGN, [2.0, 9.0, 16.0], fidelity=FALLBACK)
+    assert len(fake.calls) == 2
+    r2, r9, r16 = report.results
+    assert r2.ok and not r9.ok and not r16.ok
+    assert r9.reason == "an element inverted; with the rim at 0.25 mm: Newton diverged"
+    assert r9.F_N is None and "rim_fallback" not in r9.extras
+
+
+@pytest.mark.slow
+def test_design1_rim_folds_and_the_fallback_reaches_16_kpa(tmp_path):
+    """design1 at 0.1 mm across its edges: the sharp rim folds before 16 kPa (an element inverts
+    or Newton diverges near 14 kPa), the fallback's 0.25 mm rim reaches it; 9 kPa stays the
+    first mesh's.  About 8 minutes."""
+    report = solve(PRESETS["design1"], [9.0, 16.0], fidelity=FALLBACK, workdir=tmp_path)
+    r9, r16 = report.results
+    assert r9.ok and r16.ok, [r.reason for r in report.results]
+    assert "rim_fallback" not in r9.extras
+    facts = r16.extras["rim_fallback"]
+    assert facts["rim_size_mm"] == 0.25
+    assert facts["first_reason"].startswith(("an element inverted", "Newton diverged")), facts["first_reason"]
+    assert facts["unknowns"] < report.mesh["unknowns"]  # the coarser rim has fewer elements
+    # suction grows faster than the load as the wall bends (design1 bends away from the substrate)
+    assert r9.F_N > 0 and r16.F_N / r9.F_N > 16 / 9

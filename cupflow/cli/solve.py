@@ -72,10 +72,10 @@ def parse_extent(text: str) -> float | None:
 @click.option(
     "--edge-mesh",
     type=click.Choice(EDGE_MESHES),
-    default="iso",
-    show_default=True,
+    default=None,
     help="iso: the edge size along and across the edges (gmsh); aniso: the edge size across them only, "
-    "growing with the distance, the channel size along them (mmg3d; rigid substrate).",
+    "growing with the distance, the channel size along them (mmg3d; rigid substrate) "
+    "[default: aniso at the hyperelastic production sizes on the rigid substrate, else iso].",
 )
 @click.option(
     "--rim-size",
@@ -83,6 +83,13 @@ def parse_extent(text: str) -> float | None:
     default=None,
     help="With --edge-mesh aniso: the size across the chamber's rim in mm (default: the edge size). "
     "0.25 lets a design whose rim folds at high loads (design1 at 16 kPa) solve.",
+)
+@click.option(
+    "--rim-fallback",
+    type=float,
+    default=None,
+    help="Hyperelastic with --edge-mesh aniso: solve the loads a first run cannot reach (an element "
+    "inverts or Newton diverges: the rim folds) again with the rim this many mm across.",
 )
 @click.option(
     "--element",
@@ -148,6 +155,7 @@ def solve(
     edge_size,  # type: ignore[no-untyped-def]
     edge_mesh,
     rim_size,
+    rim_fallback,
     element,
     solver,
     substrate,
@@ -180,9 +188,12 @@ def solve(
         fid_kwargs["channel_size"] = channel_size
     if edge_size is not None:
         fid_kwargs["edge_size"] = edge_size
-    fid_kwargs["edge_mesh"] = edge_mesh
+    if edge_mesh is not None:
+        fid_kwargs["edge_mesh"] = edge_mesh
     if rim_size is not None:
         fid_kwargs["rim_size"] = rim_size
+    if rim_fallback is not None:
+        fid_kwargs["rim_fallback"] = rim_fallback
     fid = Fidelity(**fid_kwargs)
     sub = Substrate(kind=substrate)
     if substrate == "soft":
@@ -193,6 +204,7 @@ def solve(
             stiffness_factor=slab_stiffness,
             extent=parse_extent(slab_extent),
         )
+    fid = fid.for_substrate(sub.kind)
     from cupflow.solve import solve as run_solve
 
     report = run_solve(
@@ -218,6 +230,8 @@ def solve(
     for r in report.results:
         if r.ok:
             lift = f" {r.extras.get('lift_mm', float('nan')):10.4g}" if soft else ""
-            click.echo(f"{r.p_in_kPa:9g} {r.dV_mm3:12.5g} {r.dP_kPa:12.5g} {r.F_N:10.5g}{lift}  ok")
+            fell_back = r.extras.get("rim_fallback")
+            how = f" (the rim at {fell_back['rim_size_mm']:g} mm)" if fell_back else ""
+            click.echo(f"{r.p_in_kPa:9g} {r.dV_mm3:12.5g} {r.dP_kPa:12.5g} {r.F_N:10.5g}{lift}  ok{how}")
         else:
             click.echo(f"{r.p_in_kPa:9g} {'-':>12} {'-':>12} {'-':>10}  failed: {r.reason}")
