@@ -74,6 +74,10 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("fidelity", "str", ""),
     ("mesh_size", "f8", "mm"),
     ("channel_size", "f8", "mm"),
+    ("edge_size", "f8", "mm"),
+    ("edge_mesh", "str", ""),
+    ("rim_size", "f8", "mm"),
+    ("rim_fallback", "f8", "mm"),
     ("element", "str", ""),
     ("solver", "str", ""),
     ("status", "str", ""),
@@ -161,6 +165,10 @@ def case_record(
         "fidelity": fidelity.name,
         "mesh_size": fidelity.mesh_size,
         "channel_size": fidelity.channel_size,
+        "edge_size": fidelity.edge_size,
+        "edge_mesh": fidelity.edge_mesh,
+        "rim_size": fidelity.rim_size,
+        "rim_fallback": fidelity.rim_fallback,
         "element": fidelity.element,
         "solver": fidelity.solver,
         "status": "failed",
@@ -274,8 +282,10 @@ def _h5_append(path: Path, records: Sequence[Mapping[str, Any]]) -> None:
         n = int(f.attrs["n_cases"])
         m = len(records)
         for name, kind, unit in COLUMNS:
-            if name not in g:  # defensive: a column added within the same schema version
+            if name not in g:  # a column added within the same schema version: missing in the older rows
                 ds = g.create_dataset(name, shape=(n,), maxshape=(None,), chunks=(_CHUNK,), dtype=_h5_dtype(kind))
+                if n:
+                    ds[:n] = _column_values(name, [{}] * n)
                 if unit:
                     ds.attrs["units"] = unit
             ds = g[name]

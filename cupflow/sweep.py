@@ -61,7 +61,8 @@ THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THRE
 #: (linear: about 105 s a design; hyperelastic: 520-830 s a design, docs/performance.md).
 DEFAULT_CASE_SECONDS = {"linear": 35.0, "hyperelastic": 210.0}
 
-#: The parent kills a job that has not answered after ``timeout * GUARD_FACTOR + GUARD_GRACE_S``.
+#: The parent kills a job that has not answered after ``timeout * GUARD_FACTOR + GUARD_GRACE_S``
+#: (twice the timeout with a rim fallback: two FreeFEM runs).
 GUARD_FACTOR = 1.2
 GUARD_GRACE_S = 30.0
 
@@ -667,7 +668,12 @@ class SweepSummary:
 
 
 def _guard(job: Job) -> float | None:
-    return None if job.timeout is None else job.timeout * GUARD_FACTOR + GUARD_GRACE_S
+    """Seconds the parent waits for ``job``: its timeout covers each FreeFEM run, and a rim
+    fallback (``Fidelity.rim_fallback``) may make two."""
+    if job.timeout is None:
+        return None
+    runs = 2 if job.fidelity.rim_fallback is not None else 1
+    return job.timeout * runs * GUARD_FACTOR + GUARD_GRACE_S
 
 
 def _make_runner(executor: str, workers: int, scheduler: str | None, processes: bool) -> Any:

@@ -248,6 +248,28 @@ def test_edge_mesh_option_is_checked():
         Fidelity(**kw, rim_fallback=30)
 
 
+def test_hyperelastic_production_is_anisotropic_on_the_rigid_substrate_only():
+    from cupflow.result import PRODUCTION, PRODUCTION_ISO, PRODUCTION_RIM_FALLBACK
+
+    prod = Fidelity(name="hyperelastic")
+    assert prod.edge_mesh == "aniso" and prod.rim_fallback == PRODUCTION_RIM_FALLBACK["hyperelastic"]
+    assert (prod.mesh_size, prod.channel_size, prod.edge_size) == tuple(PRODUCTION["hyperelastic"].values())
+    assert prod.solver == "mumps-single-ooc"
+    assert prod.for_substrate("rigid") is prod
+    soft = prod.for_substrate("soft")  # no anisotropic path there: the isotropic production sizes
+    assert soft.edge_mesh == "iso" and soft.rim_fallback is None
+    assert (soft.mesh_size, soft.channel_size, soft.edge_size) == tuple(PRODUCTION_ISO["hyperelastic"].values())
+    # sizes of one's own are isotropic unless asked; the linear production stays isotropic
+    assert Fidelity(name="hyperelastic", mesh_size=2, edge_size=0.5).edge_mesh == "iso"
+    assert Fidelity().edge_mesh == "iso"
+    assert Fidelity(name="hyperelastic", edge_mesh="iso") == soft
+    # a fallback no coarser than the rim asked for is not added
+    assert Fidelity(name="hyperelastic", edge_size=0.3).rim_fallback is None
+    # an anisotropic fidelity of one's own is not swapped on the soft substrate: solve refuses it by name
+    own = Fidelity(name="hyperelastic", mesh_size=2, edge_size=0.1, edge_mesh="aniso")
+    assert own.for_substrate("soft") is own
+
+
 class _FakeRuns:
     """Stands in for the mesher and FreeFEM in ``solve``'s rim fallback (orchestration only):
     the first run fails at ``fold_at`` kPa and above with ``code``; the fallback run (its

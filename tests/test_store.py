@@ -137,6 +137,27 @@ def test_layout_is_versioned_and_resizable(tmp_path):
     assert len(read_results(path)) == 6
 
 
+def test_mesh_columns_and_a_file_written_before_them(tmp_path):
+    """The edge refinement is in the file; a file written before those columns gets them, with
+    its older rows missing (NaN / empty), not zero."""
+    path = tmp_path / "r.h5"
+    new_columns = ("edge_size", "edge_mesh", "rim_size", "rim_fallback")
+    write_records(path, _records(preset("design1")))  # linear at production: isotropic edges 0.297 mm
+    with h5py.File(path, "a") as f:  # as written by a cupflow before the columns
+        for name in new_columns:
+            del f["cases"][name]
+    journal_path(path).unlink()
+    aniso = Fidelity(name="hyperelastic")  # the rigid substrate's production: anisotropic, with the fallback
+    write_records(path, _records(preset("design2"), fid=aniso))
+    df = read_results(path)
+    assert len(df) == 6
+    old, new = df.iloc[:3], df.iloc[3:]
+    assert old[["edge_size", "rim_size", "rim_fallback"]].isna().all().all()
+    assert (old["edge_mesh"] == "").all()
+    assert (new["edge_size"] == aniso.edge_size).all() and (new["edge_mesh"] == "aniso").all()
+    assert new["rim_size"].isna().all() and (new["rim_fallback"] == aniso.rim_fallback).all()
+
+
 def test_a_rerun_supersedes_the_old_record(tmp_path):
     path = tmp_path / "r.h5"
     d = preset("design1")

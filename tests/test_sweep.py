@@ -197,6 +197,17 @@ def test_plan_limit_sample_and_skips(tmp_path, spec):
     assert make_plan(study, path, mesh_size=2.0).skipped == 0
     soft = make_plan(study, path, substrate="soft")
     assert soft.skipped == 0 and soft.jobs[0].substrate.kind == "soft"
+    # the hyperelastic production mesh is anisotropic on the rigid substrate, isotropic on the soft one
+    rigid_h = make_plan(study, path, fidelity="hyperelastic", limit=1)
+    soft_h = make_plan(study, path, fidelity="hyperelastic", substrate="soft", limit=1)
+    assert rigid_h.fidelity.edge_mesh == "aniso" and rigid_h.jobs[0].fidelity.edge_mesh == "aniso"
+    assert soft_h.fidelity.edge_mesh == "iso" and soft_h.jobs[0].fidelity.edge_mesh == "iso"
+    # the parent's guard covers both FreeFEM runs of a rim fallback
+    from cupflow.sweep import GUARD_FACTOR, GUARD_GRACE_S, _guard
+
+    timed = replace(rigid_h.jobs[0], timeout=100.0)
+    assert _guard(timed) == 200.0 * GUARD_FACTOR + GUARD_GRACE_S
+    assert _guard(replace(soft_h.jobs[0], timeout=100.0)) == 100.0 * GUARD_FACTOR + GUARD_GRACE_S
 
 
 def _job(loads=(2.0, 16.0)):

@@ -37,7 +37,11 @@ def _fid_text(f: Fidelity) -> str:
     if f.channel_size is not None and f.channel_size != f.mesh_size:
         sizes.append(f"{f.channel_size:g} on the channel")
     if f.edge_size is not None:
-        sizes.append(f"{f.edge_size:g} on the edges")
+        sizes.append(f"{f.edge_size:g} {'across' if f.edge_mesh == 'aniso' else 'on'} the edges")
+    if f.rim_size is not None and f.rim_size != f.edge_size:
+        sizes.append(f"{f.rim_size:g} across the rim")
+    if f.rim_fallback is not None:
+        sizes.append(f"rim fallback {f.rim_fallback:g}")
     if not f.netgen:
         sizes.append("no Netgen pass")
     if f.quadrature != "default":
