@@ -365,16 +365,20 @@ def test_rim_fallback_that_fails_too_keeps_both_reasons(fake_runs):
 
 @pytest.mark.slow
 def test_design1_rim_folds_and_the_fallback_reaches_16_kpa(tmp_path):
-    """design1 at 0.1 mm across its edges: the sharp rim folds before 16 kPa (an element inverts
-    or Newton diverges near 14 kPa), the fallback's 0.25 mm rim reaches it; 9 kPa stays the
-    first mesh's.  About 8 minutes."""
-    report = solve(PRESETS["design1"], [9.0, 16.0], fidelity=FALLBACK, workdir=tmp_path)
-    r9, r16 = report.results
-    assert r9.ok and r16.ok, [r.reason for r in report.results]
-    assert "rim_fallback" not in r9.extras
+    """design1 at the production default (0.08 mm across the edges, the 0.25 mm rim fallback):
+    its sharp rim folds before 16 kPa (an element inverts or Newton diverges near 14.4 kPa),
+    the fallback's 0.25 mm rim reaches it; 2 and 9 kPa stay the first mesh's.  About 20
+    minutes.  (The fold depends on the load path: with loads 9 and 16 alone the 0.1 mm mesh
+    passed 14.8 kPa.)"""
+    fid = Fidelity(name="hyperelastic")
+    assert fid.rim_fallback == 0.25
+    report = solve(PRESETS["design1"], [2.0, 9.0, 16.0], fidelity=fid, workdir=tmp_path)
+    r2, r9, r16 = report.results
+    assert all(r.ok for r in report.results), [r.reason for r in report.results]
+    assert "rim_fallback" not in r2.extras and "rim_fallback" not in r9.extras
     facts = r16.extras["rim_fallback"]
     assert facts["rim_size_mm"] == 0.25
     assert facts["first_reason"].startswith(("an element inverted", "Newton diverged")), facts["first_reason"]
     assert facts["unknowns"] < report.mesh["unknowns"]  # the coarser rim has fewer elements
     # suction grows faster than the load as the wall bends (design1 bends away from the substrate)
-    assert r9.F_N > 0 and r16.F_N / r9.F_N > 16 / 9
+    assert 0 < r2.F_N and r9.F_N / r2.F_N > 9 / 2 and r16.F_N / r9.F_N > 16 / 9
