@@ -605,7 +605,7 @@ def solve(
     same mesh to :func:`cupflow.hyperelastic.solve_hyperelastic_mesh`.  ``keep=DIR`` keeps the script, mesh, log and
     result file there, with a VTU of the coupled displacement per load.
     """
-    from cupflow.mesh import build_cup_mesh, build_soft_mesh
+    from cupflow.mesh import build_soft_mesh
 
     soft = substrate.kind == "soft"
     slab_factor = substrate.stiffness_factor if soft else 1.0
@@ -623,16 +623,7 @@ def solve(
                 raise DesignError(f"edge_mesh {fidelity.edge_mesh!r} is for the rigid substrate only; use 'iso'.")
             info = build_soft_mesh(design, substrate, path, h=h, h_channel=hc, h_edge=he, netgen=ng)
         else:
-            info = build_cup_mesh(
-                design,
-                path,
-                h=h,
-                h_channel=hc,
-                h_edge=he,
-                netgen=ng,
-                edge_mesh=fidelity.edge_mesh,
-                rim_size=fidelity.rim_size,
-            )
+            info = _cup_mesh(design, path, fidelity)
         if fidelity.name == "hyperelastic":
             report = _hyperelastic(design, loads_l, fidelity, wd, keep, templates, timeout, info, t0, slab_factor)
             if fidelity.rim_fallback is not None:
@@ -657,6 +648,22 @@ def solve(
             t0,
             slab_factor=slab_factor,
         )
+
+
+def _cup_mesh(design: Design, path: Path, fidelity: Fidelity) -> Any:
+    """The rigid-substrate cup meshed at ``fidelity``'s sizes, edge refinement and rim."""
+    from cupflow.mesh import build_cup_mesh
+
+    return build_cup_mesh(
+        design,
+        path,
+        h=fidelity.mesh_size,
+        h_channel=fidelity.h_channel,
+        h_edge=fidelity.h_edge,
+        netgen=fidelity.netgen,
+        edge_mesh=fidelity.edge_mesh,
+        rim_size=fidelity.rim_size,
+    )
 
 
 def _hyperelastic(
@@ -729,8 +736,6 @@ def _rim_fallback(
     (the rim size, its mesh, why the first run failed); one that fails there too stays failed,
     with both reasons.  The loads the first run solved keep its numbers.
     """
-    from cupflow.mesh import build_cup_mesh
-
     first = next((r for r in report.results if not r.ok), None)
     if first is None or first.extras.get("reason_code") not in FOLD_CODES:
         return report
@@ -742,16 +747,7 @@ def _rim_fallback(
     sub.mkdir(exist_ok=True)
     keep_sub = Path(keep) / FALLBACK_DIR if keep is not None else None
     try:
-        info = build_cup_mesh(
-            design,
-            sub / render.MESH_FILE,
-            h=fid.mesh_size,
-            h_channel=fid.h_channel,
-            h_edge=fid.h_edge,
-            netgen=fid.netgen,
-            edge_mesh=fid.edge_mesh,
-            rim_size=rim,
-        )
+        info = _cup_mesh(design, sub / render.MESH_FILE, fid)
         second = _hyperelastic(design, retry, fid, sub, keep_sub, templates, timeout, info, time.perf_counter())
     except (MeshError, SolveError) as err:
         for r in report.results:
