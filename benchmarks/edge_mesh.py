@@ -3,12 +3,14 @@
     python benchmarks/edge_mesh.py --preset design3 --edge-sizes 0.1,0.05,0.025
     python benchmarks/edge_mesh.py --preset design1 --edge-sizes 0.1 --fidelity hyperelastic --out DIR
     python benchmarks/edge_mesh.py --preset design1 --edge-sizes 0.1,0.05 --rim-size 0.25
+    python benchmarks/edge_mesh.py --preset design3 --edge-sizes 0.08 --first-floor none
     python benchmarks/edge_mesh.py --summarize DIR/edge_mesh_design3.csv
 
 Each rung meshes the preset with ``edge_mesh="aniso"`` (gmsh at the mesh and
 channel sizes, then mmg3d: the edge size across the singular edges at the
 edge, growing with the distance, the channel size along them; ``--rim-size``
-fixed across the chamber's rim on every rung) and solves it at the loads.
+fixed across the chamber's rim on every rung; ``--first-floor`` the across size's
+floor in mmg3d's first pass, ``none`` for two full passes) and solves it at the loads.
 With three rungs or more (coarse to fine), it prints the observed order and
 the Richardson limit of F at each load from the three finest rungs
 (cupflow.convergence's), and each rung's error against it.  One CSV row per
@@ -19,11 +21,12 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import sys
 import tempfile
 from pathlib import Path
 
-from cupflow import PRESETS, Fidelity
+from cupflow import PRESETS, Fidelity, edges
 from cupflow.convergence import observed_order, richardson
 from cupflow.errors import CupflowError
 from cupflow.solve import solve
@@ -58,6 +61,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--loads", default="2,9,16")
     ap.add_argument("--solver", default="mumps-single-ooc")
     ap.add_argument("--rim-size", type=float, default=None, help="across size at the chamber's rim, mm (every rung)")
+    ap.add_argument(
+        "--first-floor",
+        default=None,
+        metavar="MM|none",
+        help=f"floor of the across size in mmg3d's first pass (default {edges.EDGE_ANISO_FIRST_FLOOR_MM} mm)",
+    )
     ap.add_argument("--out", default=None, help="folder for edge_mesh_<preset>.csv")
     ap.add_argument(
         "--summarize", default=None, metavar="CSV", help="print the summary of a written CSV, solve nothing"
@@ -71,11 +80,17 @@ def main(argv: list[str] | None = None) -> int:
             ]
         summarize(rows, sorted({r["p_in"] for r in rows}))
         return 0
+    if args.first_floor is not None:
+        floor = None if args.first_floor == "none" else float(args.first_floor)
+        # the mesher calls edges.adapt_to_edges by name: every rung meshes with this floor
+        edges.adapt_to_edges = functools.partial(edges.adapt_to_edges, first_floor=floor)  # type: ignore[assignment]
     design = PRESETS[args.preset]
     loads = [float(x) for x in args.loads.split(",")]
     rungs = [float(x) for x in args.edge_sizes.split(",")]
     rows = []
     rim = f", rim {args.rim_size:g}" if args.rim_size else ""
+    if args.first_floor is not None:
+        rim += f", first-pass floor {args.first_floor}"
     sizes = f"mesh {args.mesh_size:g} / channel {args.channel_size:g} mm{rim}"
     print(f"{args.preset}, {args.fidelity}, aniso edges, {sizes}")
     print(f"{'edge mm':>8} {'unknowns':>9} {'mesh s':>7} {'FreeFEM s':>9} {'peak GB':>7}  F N per load (status)")

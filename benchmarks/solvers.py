@@ -2,8 +2,9 @@
 factorisations, peak memory, F.
 
     PYTHONPATH=. python benchmarks/solvers.py [--preset design1] [--fidelity hyperelastic]
-        [--sizes 2:1:0.5] [--solvers mumps,mumps-keep,mumps-ooc]
+        [--sizes 2:1:0.5] [--edge-mesh iso|aniso] [--solvers mumps,mumps-keep,mumps-ooc]
         [--assemblies compiled,interpreted] [--storages plugin,freefem]
+        [--krylov 30] [--krylov-refactor 12,25]
 
 The mesh is built once and every solver solves it, so the rows differ only
 in the solver (and the assembly: ``compiled`` is cupflow's plugin
@@ -50,7 +51,12 @@ def main(argv: list[str] | None = None) -> int:
         default="0",
         help="hyperelastic Newton-Krylov GMRES limits, comma-separated (0: Broyden on each factorisation)",
     )
-    ap.add_argument("--krylov-refactor", type=int, default=NewtonOptions.krylov_refactor)
+    ap.add_argument(
+        "--krylov-refactor",
+        default=str(NewtonOptions.krylov_refactor),
+        help="GMRES iterations above which the next Newton iteration factorises, comma-separated",
+    )
+    ap.add_argument("--edge-mesh", default="iso", choices=["iso", "aniso"], help="the edge refinement of the mesh")
     ap.add_argument("--krylov-eta", type=float, default=NewtonOptions.krylov_eta)
     ap.add_argument(
         "--krylov-forcing",
@@ -59,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
     krylovs = [int(v) for v in args.krylov.split(",")]
+    refactors = [int(v) for v in args.krylov_refactor.split(",")]
     forcings = args.krylov_forcing.split(",")
     for f in forcings:
         if f not in KRYLOV_FORCINGS:
@@ -76,11 +83,12 @@ def main(argv: list[str] | None = None) -> int:
         if st not in TANGENT_STORAGES:
             ap.error(f"tangent storage {st!r} is unknown; pick from {', '.join(TANGENT_STORAGES)}")
     variants = [
-        (a, st, k, f)
+        (a, st, k, f, rf)
         for a in assemblies
         for st in (storages if a == "compiled" else storages[:1])
         for k in krylovs
         for f in (forcings if k else forcings[:1])
+        for rf in (refactors if k else refactors[:1])
     ]
     if args.fidelity == "linear":
         variants = variants[:1]
@@ -89,11 +97,16 @@ def main(argv: list[str] | None = None) -> int:
     design = PRESETS[args.preset]
     with tempfile.TemporaryDirectory() as tmp:
         mesh = Path(tmp) / "cup.msh"
-        info = build_cup_mesh(design, mesh, h=h, h_channel=hc, h_edge=he)
-        print(f"{args.preset}, {args.fidelity}, mesh {args.sizes} mm: {info.nodes} nodes, {info.tetrahedra} tetrahedra")
+        info = build_cup_mesh(design, mesh, h=h, h_channel=hc, h_edge=he, edge_mesh=args.edge_mesh)
+        print(
+            f"{args.preset}, {args.fidelity}, mesh {args.sizes} mm ({args.edge_mesh} edges): {info.nodes} nodes, "
+            f"{info.tetrahedra} tetrahedra, meshed in {info.seconds:.1f} s"
+        )
         ref: list[float] | None = None
-        for s, (asm, st, kry, forcing) in ((s, v) for s in solvers for v in variants):
-            fid = Fidelity(name=args.fidelity, mesh_size=h, channel_size=hc, edge_size=he, solver=s)
+        for s, (asm, st, kry, forcing, refactor) in ((s, v) for s in solvers for v in variants):
+            fid = Fidelity(
+                name=args.fidelity, mesh_size=h, channel_size=hc, edge_size=he, edge_mesh=args.edge_mesh, solver=s
+            )
             t0 = time.perf_counter()
             if args.fidelity == "hyperelastic":
                 rep = solve_hyperelastic_mesh(
@@ -101,13 +114,13 @@ def main(argv: list[str] | None = None) -> int:
                     loads,
                     design.V0,
                     design.A,
-                    workdir=Path(tmp) / f"{s}-{asm}-{st}-{kry}-{forcing}",
+                    workdir=Path(tmp) / f"{s}-{asm}-{st}-{kry}-{forcing}-{refactor}",
                     fidelity=fid,
                     options=NewtonOptions(
                         assembly=asm,
                         tangent_storage=st,
                         krylov=kry,
-                        krylov_refactor=args.krylov_refactor,
+                        krylov_refactor=refactor,
                         krylov_eta=args.krylov_eta,
                         krylov_forcing=forcing,
                     ),
@@ -127,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
                 extra += f", {t['solver_fallbacks']:.0f} double fallbacks"
             label = s if args.fidelity == "linear" else f"{s} {asm}" + (f" {st}" if asm == "compiled" else "")
             if kry:
-                label += f" krylov {kry} {forcing}"
+                label += f" krylov {kry} {forcing}" + (f" refactor {refactor}" if len(refactors) > 1 else "")
 
             asm_s = f"assembly {t['assembly_s'] + t.get('qfields_s', 0.0):6.1f} s  " if "assembly_s" in t else ""
             print(

@@ -14,7 +14,12 @@ along it, so the elements here are small only across: an anisotropic metric
 the size of the gmsh mesh it starts from) is handed to mmg3d, which remeshes
 surface and volume to it, keeping the boundary labels (triangle references)
 and the ridges.  Two passes: the metric is evaluated again on the first
-pass's vertices, which resolve its variation near the edges.
+pass's vertices, which resolve its variation near the edges.  The first pass
+floors the across size at :data:`EDGE_ANISO_FIRST_FLOOR_MM`: from the coarse
+gmsh mesh, mmg3d reaches a mesh already graded towards the edges in a few
+seconds, and the second pass refines that one across them (about 2.4 times
+faster than two full passes, with fewer elements for the same F:
+docs/performance.md).
 """
 
 from __future__ import annotations
@@ -40,6 +45,11 @@ EDGE_ANISO_GRADE = 1.0
 
 #: mmg3d passes (the metric evaluated again on each pass's vertices).
 EDGE_ANISO_PASSES = 2
+
+#: The across size (mm) is at least this in every pass but the last.  design3 at 0.08 mm:
+#: mmg3d 21 s instead of 57 s, 62,709 tetrahedra instead of 74,804 (docs/performance.md).
+#: None: every pass to the full metric.
+EDGE_ANISO_FIRST_FLOOR_MM: float | None = 0.5
 
 #: mmg3d's Hausdorff distance (mm): how far its surface may leave the input's
 #: piecewise-linear surface where it reconstructs the curvature.
@@ -243,6 +253,7 @@ def adapt_to_edges(
     grade: float = EDGE_ANISO_GRADE,
     passes: int = EDGE_ANISO_PASSES,
     rim_size: float | None = None,
+    first_floor: float | None = EDGE_ANISO_FIRST_FLOOR_MM,
 ) -> dict[str, Any]:
     """Remesh the MSH 2.2 mesh at ``path`` in place to the anisotropic edge metric.
 
@@ -250,6 +261,7 @@ def adapt_to_edges(
     sampled ``h_edge / 2`` apart.  ``rim_size`` (default: ``h_edge``) is the
     across size at the chamber's rim (:func:`rim_segments`) instead.  Returns
     the counts (vertices, tetrahedra, triangles) and the seconds taken.
+    Every pass but the last floors the across sizes at ``first_floor`` (mm).
     Raises MeshError when mmg3d fails or loses a label.
     """
     try:
@@ -267,7 +279,11 @@ def adapt_to_edges(
     labels = set(np.unique(fref).tolist())
     background = (cKDTree(points), vertex_sizes(points, tets))
     for k in range(passes):
-        metric = edge_metric(points, edges, background, across, h_along, grade)
+        pass_edges, pass_across = edges, across
+        if first_floor is not None and k < passes - 1:
+            pass_edges = EdgeSamples(edges.points, edges.tangents, np.maximum(edges.sizes, first_floor))
+            pass_across = None if across is None else max(across, first_floor)
+        metric = edge_metric(points, pass_edges, background, pass_across, h_along, grade)
         mesh = MmgMesh3D()
         mesh.set_mesh_size(vertices=len(points), tetrahedra=len(tets), triangles=len(tris))
         mesh.set_vertices(np.ascontiguousarray(points, dtype=np.float64))

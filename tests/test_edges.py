@@ -190,6 +190,37 @@ def test_aniso_rim_size_coarsens_the_rim_alone(aniso, tmp_path):
     assert np.percentile(length[np.abs(mid[:, 2] - z_floor) < HE], 5) < 1.5 * HE
 
 
+def test_aniso_first_passes_floor_the_across_size_and_the_last_takes_the_metric(plain, tmp_path, monkeypatch):
+    """Every pass but the last floors the across size at EDGE_ANISO_FIRST_FLOOR_MM (above HE
+    here), the last asks for HE; a floor below HE changes nothing.  (mmg3d leaves the mesh as
+    it is here: the other tests remesh for real with the floor.)"""
+    import mmgpy
+
+    monkeypatch.setattr(mmgpy.MmgMesh3D, "remesh", lambda self, **kwargs: None)
+    seen: list[float] = []
+    metric = edges.edge_metric
+
+    def spy(points, samples, background, h_edge, *args, **kwargs):
+        seen.append(h_edge if h_edge is not None else float(samples.sizes.min()))
+        return metric(points, samples, background, h_edge, *args, **kwargs)
+
+    monkeypatch.setattr(edges, "edge_metric", spy)
+    floor = edges.EDGE_ANISO_FIRST_FLOOR_MM
+    assert floor is not None and floor > HE
+    path = tmp_path / "m.msh"
+    path.write_bytes(plain.read_bytes())
+    edges.adapt_to_edges(path, 0.4, HC, passes=3, first_floor=floor)
+    assert seen == [floor, floor, 0.4]
+    seen.clear()
+    path.write_bytes(plain.read_bytes())
+    edges.adapt_to_edges(path, 0.4, HC, passes=2, rim_size=0.8, first_floor=floor)
+    assert seen == [floor, 0.4]  # the per-sample sizes (rim 0.8, the rest 0.4) floored, then not
+    seen.clear()
+    path.write_bytes(plain.read_bytes())
+    edges.adapt_to_edges(path, 0.4, HC, passes=2, first_floor=0.1)
+    assert seen == [0.4, 0.4]
+
+
 def test_aniso_mesh_solves_with_every_label(tmp_path):
     """FreeFEM reads the remeshed file: its volume and labelled areas equal meshio's of the same file."""
     fid = Fidelity(name="linear", mesh_size=H, channel_size=HC, edge_size=HE, edge_mesh="aniso")
@@ -365,7 +396,7 @@ def test_rim_fallback_that_fails_too_keeps_both_reasons(fake_runs):
 
 @pytest.mark.slow
 def test_design1_rim_folds_and_the_fallback_reaches_16_kpa(tmp_path):
-    """design1 at the production default (0.08 mm across the edges, the 0.25 mm rim fallback):
+    """design1 at the production default (0.065 mm across the edges, the 0.25 mm rim fallback):
     its sharp rim folds before 16 kPa (an element inverts or Newton diverges near 14.4 kPa),
     the fallback's 0.25 mm rim reaches it; 2 and 9 kPa stay the first mesh's.  About 20
     minutes.  (The fold depends on the load path: with loads 9 and 16 alone the 0.1 mm mesh
