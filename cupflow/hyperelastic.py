@@ -143,7 +143,10 @@ class NewtonOptions:
     # (the options broyden, broyden_contract, easy_tangents).  None: DEFAULT_KRYLOV where the
     # tangent is kept in the plugin, 0 elsewhere.
     krylov: int | None = None
-    krylov_refactor: int = 12
+    # 25: at production a factorisation costs about 57 preconditioner solves (out of core); 12
+    # factorised design3 again at 16 kPa, 25 kept one for all loads, 136 s instead of 162 s
+    # (docs/performance.md, item 10)
+    krylov_refactor: int = 25
     krylov_eta: float = 1e-4
     # GMRES's tolerance per Newton iteration: "fixed" is krylov_eta at every iteration; "ew" (the
     # default; docs/performance.md, item 9) is Eisenstat and Walker's choice 2, eta_k =

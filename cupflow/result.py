@@ -36,13 +36,19 @@ P0_KPA = 101.325
 #: three presets at every load (docs/performance.md, "Production settings").
 #: linear: the edge-graded convergence study's level 1.19 / 0.595 / 0.297 mm
 #: (gmsh, isotropic).  hyperelastic: 2 mm in the bulk, 1 mm on the channel walls
-#: and 0.08 mm across the singular edges, anisotropic (mmg3d, the channel size
+#: and 0.065 mm across the singular edges, anisotropic (mmg3d, the channel size
 #: along them, :data:`PRODUCTION_EDGE_MESH`), with the rim fallback of
 #: :data:`PRODUCTION_RIM_FALLBACK`.
 PRODUCTION: dict[str, dict[str, float | None]] = {
     "linear": {"mesh_size": 1.19, "channel_size": 0.595, "edge_size": 0.297},
-    "hyperelastic": {"mesh_size": 2.0, "channel_size": 1.0, "edge_size": 0.08},
+    "hyperelastic": {"mesh_size": 2.0, "channel_size": 1.0, "edge_size": 0.065},
 }
+
+#: The revision of the anisotropic mesher (:func:`cupflow.edges.adapt_to_edges`), in the case
+#: ids of ``edge_mesh="aniso"`` cases: its meshes, and so their F, change with it.  2: the
+#: first mmg3d pass floors the across size (``EDGE_ANISO_FIRST_FLOOR_MM``; F moved by up to
+#: 0.5 % on design3 at 0.08 mm); 1 (not in the ids): two passes to the full metric.
+ANISO_MESHER_REVISION = 2
 
 #: The production edge refinement per fidelity (``edge_mesh`` left out).
 PRODUCTION_EDGE_MESH = {"linear": "iso", "hyperelastic": "aniso"}
@@ -200,7 +206,8 @@ class Fidelity:
     def params(self) -> dict[str, Any]:
         """What decides the numbers; ``edge_size`` only when set, ``netgen`` only when off,
         ``quadrature``, ``edge_mesh``, ``rim_size`` and ``rim_fallback`` only when not the default (the ids of cases
-        made before those options existed stay as they were); the solver by the numbers it
+        made before those options existed stay as they were); with ``edge_mesh="aniso"`` the
+        mesher's revision (:data:`ANISO_MESHER_REVISION`); the solver by the numbers it
         gives (:data:`SAME_NUMBERS_AS`)."""
         d = asdict(self)
         d["solver"] = SAME_NUMBERS_AS.get(d["solver"], d["solver"])
@@ -212,6 +219,8 @@ class Fidelity:
             del d["quadrature"]
         if d["edge_mesh"] == "iso":
             del d["edge_mesh"]
+        else:
+            d["aniso_mesher"] = ANISO_MESHER_REVISION
         if d["rim_size"] is None or d["rim_size"] == d.get("edge_size"):
             del d["rim_size"]
         if d["rim_fallback"] is None:

@@ -21,7 +21,7 @@ from cupflow.design import PRESETS
 from cupflow.errors import DesignError, MeshError
 from cupflow.labels import BASE, SURFACES
 from cupflow.mesh import build_cup_mesh, mesh_volume_and_areas
-from cupflow.result import Fidelity
+from cupflow.result import ANISO_MESHER_REVISION, Fidelity
 from cupflow.solve import solve
 
 DESIGN = PRESETS["design3"]
@@ -242,12 +242,10 @@ def test_edge_mesh_option_is_checked():
         Fidelity(name="hyperelastic", mesh_size=2, edge_mesh="aniso")
     iso = Fidelity(name="hyperelastic", mesh_size=2, channel_size=1, edge_size=0.1)
     assert "edge_mesh" not in iso.params()  # the ids of cases made before the option stay
-    assert (
-        Fidelity(name="hyperelastic", mesh_size=2, channel_size=1, edge_size=0.1, edge_mesh="aniso").params()[
-            "edge_mesh"
-        ]
-        == "aniso"
-    )
+    assert "aniso_mesher" not in iso.params()
+    aniso = Fidelity(name="hyperelastic", mesh_size=2, channel_size=1, edge_size=0.1, edge_mesh="aniso").params()
+    assert aniso["edge_mesh"] == "aniso"
+    assert aniso["aniso_mesher"] == ANISO_MESHER_REVISION == 2  # the floored first pass changed its meshes
     # across the edges only, sizes down to 0.01 mm are allowed (0.05 mm for the isotropic refinement)
     assert Fidelity(name="hyperelastic", mesh_size=2, edge_size=0.025, edge_mesh="aniso").edge_size == 0.025
     with pytest.raises(DesignError, match=r"edge_size = 0\.025 mm is outside the allowed range 0\.05"):
