@@ -4,7 +4,8 @@
     python benchmarks/solve_one.py --fidelity hyperelastic --limit-ratio --mesh-size 2 --channel-size 1 --edge-size 0.5
 
 Prints one row per preset and fidelity.  ``--limit-ratio`` also times, for each
-hyperelastic row, one linear solve on the same mesh sizes (the linear P2/P1
+hyperelastic row, one linear solve on the same mesh (sizes, edge refinement and rim) with the
+same solver (the linear P2/P1
 system has the hyperelastic tangent's size and sparsity, so its factorisation
 is "one factorisation of the mesh") and prints the limit ratio: the full
 hyperelastic solve's wall time over (meshing + one factorisation).
@@ -72,8 +73,15 @@ def main(argv: list[str] | None = None) -> int:
                 }
             )
             if args.limit_ratio and fid_name == "hyperelastic":
+                # the same mesh (edge refinement and rim included) and the same solver
                 lin = Fidelity(
-                    name="linear", mesh_size=fid.mesh_size, channel_size=fid.channel_size, edge_size=fid.edge_size
+                    name="linear",
+                    mesh_size=fid.mesh_size,
+                    channel_size=fid.channel_size,
+                    edge_size=fid.edge_size,
+                    edge_mesh=fid.edge_mesh,
+                    rim_size=fid.rim_size,
+                    solver=fid.solver,
                 )
                 with tempfile.TemporaryDirectory() as tmp:
                     lrep = solve(PRESETS[name], loads, fidelity=lin, workdir=tmp)
