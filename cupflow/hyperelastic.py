@@ -62,6 +62,8 @@ REASONS = {
     "maxit": "Newton did not converge within the iteration limit even with the smallest load step",
     "solver_error": "the linear solver failed (or gave NaN) even with the smallest load step",
     "step_budget": "the budget of load steps ran out",
+    "jump": "each load step converged only on another branch (a jump in the compliance of more than "
+    "limit_ratio times the last step's: snap-through) even with the smallest load step",
     "limit_point": "a limit point: the channel's compliance grew without bound (it balloons) and no larger load "
     "has a nearby equilibrium",
     "not_reached": "an earlier load was not reached",

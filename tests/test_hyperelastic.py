@@ -319,7 +319,9 @@ def test_small_load_limit_is_linear(sphere_mesh: Path, tmp_path: Path) -> None:
 
 @needs_freefem
 def test_limit_point_is_reported_not_a_number(tmp_path: Path) -> None:
-    """The thick sphere has a pressure maximum near 29 kPa: 30 kPa fails with the limit point."""
+    """The thick sphere has a pressure maximum near 29 kPa: 30 kPa fails with the limit point.
+    Newton can converge at 30 kPa on the far, stiffened branch (snap-through, dV about 50 times
+    larger): the jump rule must reject that step rather than report it."""
     from cupflow.mesh import build_sphere_octant_mesh
 
     msh = tmp_path / "s.msh"
