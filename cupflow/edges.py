@@ -17,9 +17,9 @@ and the ridges.  Two passes: the metric is evaluated again on the first
 pass's vertices, which resolve its variation near the edges.  The first pass
 floors the across size at :data:`EDGE_ANISO_FIRST_FLOOR_MM`: from the coarse
 gmsh mesh, mmg3d reaches a mesh already graded towards the edges in a few
-seconds, and the second pass refines that one across them (about 2.4 times
-faster than two full passes, with fewer elements for the same F:
-docs/performance.md).
+seconds, and the second pass refines that one across them (mmg3d 2.7 times
+faster than two full passes on design3, the sweep's meshing 2.0 times; fewer
+elements for the same F at a finer edge size: docs/performance.md, item 10).
 """
 
 from __future__ import annotations

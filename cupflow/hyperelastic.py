@@ -146,8 +146,8 @@ class NewtonOptions:
     # tangent is kept in the plugin, 0 elsewhere.
     krylov: int | None = None
     # 25: at production a factorisation costs about 57 preconditioner solves (out of core); 12
-    # factorised design3 again at 16 kPa, 25 kept one for all loads, 136 s instead of 162 s
-    # (docs/performance.md, item 10)
+    # factorised design3 again at 16 kPa, 25 kept one for all loads (150.2 s against 157.2 s);
+    # in the 24-design sweep 19 designs factorised once (docs/performance.md, item 10)
     krylov_refactor: int = 25
     krylov_eta: float = 1e-4
     # GMRES's tolerance per Newton iteration: "fixed" is krylov_eta at every iteration; "ew" (the
