@@ -19,6 +19,7 @@ import json
 import sys
 import tempfile
 import time
+from dataclasses import replace
 
 from cupflow import PRESETS, Fidelity
 from cupflow.solve import solve
@@ -74,15 +75,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             if args.limit_ratio and fid_name == "hyperelastic":
                 # the same mesh (edge refinement and rim included) and the same solver
-                lin = Fidelity(
-                    name="linear",
-                    mesh_size=fid.mesh_size,
-                    channel_size=fid.channel_size,
-                    edge_size=fid.edge_size,
-                    edge_mesh=fid.edge_mesh,
-                    rim_size=fid.rim_size,
-                    solver=fid.solver,
-                )
+                lin = replace(fid, name="linear", rim_fallback=None)
                 with tempfile.TemporaryDirectory() as tmp:
                     lrep = solve(PRESETS[name], loads, fidelity=lin, workdir=tmp)
                 one = (t.get("mesh_s") or 0.0) + (lrep.timings.get("factor_s") or 0.0)
