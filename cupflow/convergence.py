@@ -438,8 +438,7 @@ def convergence_study(
     import shutil
     import tempfile
 
-    from cupflow.mesh import build_cup_mesh
-    from cupflow.solve import _check_loads
+    from cupflow.solve import _check_loads, _cup_mesh
 
     fid = fidelity or Fidelity()
     loads_l = _check_loads(loads)
@@ -490,15 +489,8 @@ def convergence_study(
                 msh = mesh_dir / f"{lv.tag()}.msh"
                 t0 = time.perf_counter()
                 try:
-                    info = build_cup_mesh(
-                        design,
-                        msh,
-                        h=lv.mesh_size,
-                        h_channel=lv.h_channel,
-                        h_edge=lv.edge_size,
-                        edge_mesh=fid.edge_mesh,
-                        rim_size=fid.rim_size,
-                    )
+                    # the level's sizes with the rest of the fidelity's mesh options (netgen, edge_mesh, rim)
+                    info = _cup_mesh(design, msh, pending[0][1])
                     mesh_info = {k: v for k, v in info.to_dict().items() if k != "mesh_s"}
                     mesh_s = info.seconds
                 except CupflowError as err:

@@ -121,6 +121,37 @@ def test_study_help():
     assert bad.exit_code != 0 and "mesh:channel" in bad.output
 
 
+def test_linear_levels_are_meshed_with_the_fidelitys_mesh_options(monkeypatch, tmp_path):
+    """The shared mesh of a linear level takes the level's sizes and the fidelity's other mesh
+    options (a netgen=False study must not get Netgen-optimised meshes); a mesh that fails
+    becomes failed rows naming the reason."""
+    import cupflow.mesh
+    from cupflow.errors import MeshError
+    from cupflow.result import Fidelity
+
+    seen = []
+
+    def fake_mesh(design, out_path, **kw):
+        seen.append(kw)
+        raise MeshError("no mesh here (stub)")
+
+    monkeypatch.setattr(cupflow.mesh, "build_cup_mesh", fake_mesh)
+    fid = Fidelity(name="linear", mesh_size=3.0, edge_size=0.5, edge_mesh="aniso", netgen=False, rim_size=0.3)
+    df = convergence_study(
+        preset("design3"),
+        fidelity=fid,
+        levels=[(3.0, 2.0, 0.5), (2.5, 1.5, 0.4)],
+        loads=(2.0,),
+        elements=("p2p1",),
+        workdir=tmp_path,
+    )
+    assert sorted((kw["h"], kw["h_channel"], kw["h_edge"]) for kw in seen) == [(2.5, 1.5, 0.4), (3.0, 2.0, 0.5)]
+    for kw in seen:
+        assert kw["netgen"] is False and kw["rim_size"] == 0.3 and kw["edge_mesh"] == "aniso"
+    assert (df["status"] == "failed").all()
+    assert df["reason"].str.contains("no mesh here").all()
+
+
 TINY_LEVELS = [3.0, 2.0, 1.41]
 
 
