@@ -222,8 +222,9 @@ def test_aniso_first_passes_floor_the_across_size_and_the_last_takes_the_metric(
 
 
 def test_aniso_mesh_solves_with_every_label(tmp_path):
-    """FreeFEM reads the remeshed file: its volume and labelled areas equal meshio's of the same file."""
-    fid = Fidelity(name="linear", mesh_size=H, channel_size=HC, edge_size=HE, edge_mesh="aniso")
+    """FreeFEM reads the remeshed file: its volume and labelled areas equal meshio's of the same file
+    (edges at 0.4 mm: 105 k unknowns, half the time of HE's mesh)."""
+    fid = Fidelity(name="linear", mesh_size=H, channel_size=HC, edge_size=0.4, edge_mesh="aniso")
     report = solve(DESIGN, [2.0, 16.0], fidelity=fid, keep=tmp_path / "keep")
     assert all(r.ok for r in report.results), [r.reason for r in report.results]
     volume, areas = mesh_volume_and_areas(tmp_path / "keep" / "mesh.msh")

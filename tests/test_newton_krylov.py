@@ -24,17 +24,30 @@ from cupflow.result import Fidelity
 LOADS = [2.0, 9.0, 16.0]
 
 
-@pytest.fixture
-def cup(cup25: Path) -> Path:
-    return cup25
-
-
-def _solve(mesh: Path, tmp: Path, name: str, solver: str = "mumps-single", **newton):  # type: ignore[no-untyped-def]
+@pytest.fixture(scope="module")
+def solved(cup25: Path, tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
+    """``solved(solver, **newton)``: design1's coarse cup at LOADS, each (solver, options) solved
+    once in this module (several tests compare the same full-Newton and default runs); the
+    report's ``workdir`` keeps the run's files."""
+    root = tmp_path_factory.mktemp("newton_krylov")
     d = preset("design1")
-    fid = Fidelity(name="hyperelastic", mesh_size=2.5, solver=solver)
-    return solve_hyperelastic_mesh(
-        mesh, LOADS, V0=d.V0, area=d.A, workdir=tmp / name, fidelity=fid, options=NewtonOptions(**newton)
-    )
+    done: dict[tuple[str, NewtonOptions], object] = {}
+
+    def run(solver: str = "mumps-single", **newton):  # type: ignore[no-untyped-def]
+        opts = NewtonOptions(**newton)
+        if (solver, opts) not in done:
+            fid = Fidelity(name="hyperelastic", mesh_size=2.5, solver=solver)
+            done[(solver, opts)] = solve_hyperelastic_mesh(
+                cup25, LOADS, V0=d.V0, area=d.A, workdir=root / f"run{len(done)}", fidelity=fid, options=opts
+            )
+        return done[(solver, opts)]
+
+    return run
+
+
+def _log(report) -> str:  # type: ignore[no-untyped-def]
+    """The run's result file (its newton and krylov lines)."""
+    return (Path(report.workdir) / "result.txt").read_text()
 
 
 def _agree(ref, other, rel: float) -> None:  # type: ignore[no-untyped-def]
@@ -45,11 +58,11 @@ def _agree(ref, other, rel: float) -> None:  # type: ignore[no-untyped-def]
 
 
 @pytest.mark.parametrize("solver", ["mumps-keep", "mumps-single"])
-def test_newton_krylov_matches_full_newton(cup: Path, tmp_path: Path, solver: str) -> None:
+def test_newton_krylov_matches_full_newton(solved, solver: str) -> None:  # type: ignore[no-untyped-def]
     """The same answers as a new factorisation at every iteration, from far fewer factorisations;
     Newton's convergence kept: no load takes more iterations than full Newton's plus one."""
-    full = _solve(cup, tmp_path, "full", solver, krylov=0, broyden=0)
-    kry = _solve(cup, tmp_path, "krylov", solver, krylov=DEFAULT_KRYLOV)
+    full = solved(solver, krylov=0, broyden=0)
+    kry = solved(solver, krylov=DEFAULT_KRYLOV)
     _agree(full, kry, rel=1e-7)
     assert kry.timings["factorisations"] < full.timings["tangents"] / 2
     # the tangent is assembled at every iteration; GMRES took at least one iteration on each
@@ -57,25 +70,25 @@ def test_newton_krylov_matches_full_newton(cup: Path, tmp_path: Path, solver: st
     assert kry.timings["precon_solves"] >= kry.timings["tangents"]
     for a, b in zip(full.results, kry.results, strict=True):
         assert b.iterations <= a.iterations + 1
-    log = (tmp_path / "krylov" / "result.txt").read_text()
+    log = _log(kry)
     assert "krylov " in log and "broyden_revert" not in log
 
 
-def test_gmres_limit_reached_factorises_the_current_tangent(cup: Path, tmp_path: Path) -> None:
+def test_gmres_limit_reached_factorises_the_current_tangent(solved) -> None:  # type: ignore[no-untyped-def]
     """GMRES allowed two iterations: on an old factorisation it falls short, the tangent at the
     iterate is factorised and the step solved again; the answers do not change."""
-    ref = _solve(cup, tmp_path, "ref", krylov=DEFAULT_KRYLOV)
-    short = _solve(cup, tmp_path, "short", krylov=2, krylov_refactor=2)
+    ref = solved(krylov=DEFAULT_KRYLOV)
+    short = solved(krylov=2, krylov_refactor=2)
     _agree(ref, short, rel=1e-7)
     assert short.timings["factorisations"] > ref.timings["factorisations"]
 
 
-def test_single_factors_short_of_the_tolerance_fall_back_to_double(cup: Path, tmp_path: Path) -> None:
+def test_single_factors_short_of_the_tolerance_fall_back_to_double(solved) -> None:  # type: ignore[no-untyped-def]
     """One GMRES iteration to 1e-9: single-precision factors of the very tangent cannot do it, so
     every step factorises that tangent in double (counted as fallbacks), and the answers are full
     Newton's, not failures."""
-    full = _solve(cup, tmp_path, "full", krylov=0, broyden=0)
-    capped = _solve(cup, tmp_path, "capped", krylov=1, krylov_refactor=1, krylov_eta=1e-9, krylov_forcing="fixed")
+    full = solved(krylov=0, broyden=0)
+    capped = solved(krylov=1, krylov_refactor=1, krylov_eta=1e-9, krylov_forcing="fixed")
     _agree(full, capped, rel=1e-8)
     assert capped.timings["solver_fallbacks"] == capped.timings["tangents"] > 0
 
@@ -90,21 +103,20 @@ def _etas(log: str) -> dict[tuple[int, int], float]:
     return out
 
 
-def test_eisenstat_walker_forcing(cup: Path, tmp_path: Path) -> None:
+def test_eisenstat_walker_forcing(solved) -> None:  # type: ignore[no-untyped-def]
     """The default forcing (Eisenstat-Walker choice 2): loose GMRES far from the solution, tight
     near it, never tighter than reaching rtol needs.  The answers are the fixed tolerance's, from
     fewer preconditioner solves, and each iteration's tolerance follows the formula from the
     residuals the run printed."""
     opts = NewtonOptions()
     assert opts.krylov_forcing == "ew"
-    fixed = _solve(cup, tmp_path, "fixed", krylov_forcing="fixed")
-    ew = _solve(cup, tmp_path, "ew")
+    fixed = solved(krylov_forcing="fixed")
+    ew = solved(krylov=DEFAULT_KRYLOV)  # the default (krylov None is DEFAULT_KRYLOV on this path)
     _agree(fixed, ew, rel=1e-7)
     assert ew.timings["precon_solves"] < fixed.timings["precon_solves"]
     for a, b in zip(fixed.results, ew.results, strict=True):
         assert b.iterations <= a.iterations + 1
-    log = (tmp_path / "ew" / "result.txt").read_text()
-    etas = _etas(log)
+    etas = _etas(_log(ew))
     res = {(li, it): r for li, _p, it, r, *_ in ew.record.newton}  # the record's parse of the newton lines
     assert etas and all(opts.krylov_eta_min <= e <= opts.krylov_eta_max for e in etas.values())
     for (li, it), eta in etas.items():
@@ -123,16 +135,16 @@ def test_eisenstat_walker_forcing(cup: Path, tmp_path: Path) -> None:
         assert r.extras["precon_solves"] == ew.timings["precon_solves"] > 0
         assert r.extras["factorisations"] == ew.timings["factorisations"] >= 1
     # the fixed tolerance prints krylov_eta at every iteration
-    assert set(_etas((tmp_path / "fixed" / "result.txt").read_text()).values()) == {opts.krylov_eta}
+    assert set(_etas(_log(fixed)).values()) == {opts.krylov_eta}
 
 
-def test_broyden_path_stays_available(cup: Path, tmp_path: Path) -> None:
+def test_broyden_path_stays_available(solved) -> None:  # type: ignore[no-untyped-def]
     """krylov = 0: Broyden steps on each factorisation, the same answers."""
-    ref = _solve(cup, tmp_path, "ref")
-    bro = _solve(cup, tmp_path, "broyden", krylov=0)
+    ref = solved(krylov=DEFAULT_KRYLOV)
+    bro = solved(krylov=0)
     _agree(ref, bro, rel=1e-7)
     assert bro.timings["broyden_steps"] > 0
-    assert "factorisations" not in (tmp_path / "broyden" / "result.txt").read_text()
+    assert "factorisations" not in _log(bro)
 
 
 def test_krylov_default_only_where_the_tangent_is_kept() -> None:
