@@ -12,7 +12,7 @@ APT_PACKAGES := freefem++ libfreefem++ libfreefem++-dev libmumps-seq-dev libopen
 JOBS ?= $(shell nproc)
 OUT ?= results
 
-.PHONY: help install system-deps venv test test-all lint demo paper-sample paper-two-stage paper-rigid paper-soft figures benchmarks clean
+.PHONY: help install system-deps venv test test-all lint demo paper-sample paper-two-stage paper-best paper-rigid paper-soft figures benchmarks clean
 
 help:  ## show this help
 	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 16
@@ -63,6 +63,11 @@ paper-two-stage:  ## all 1008 designs screened (about 20 min), then the top 20 +
 	  --refine-sizes 2:1:0.5 -j $(JOBS) --timeout 1800
 	$(CUPFLOW) results agreement $(OUT)/paper-two-stage.h5
 	$(CUPFLOW) rank $(OUT)/paper-two-stage.h5 --load 16 --top 10 --fidelity hyperelastic
+
+paper-best:  ## all 1008 designs screened, then the top 20 at the hyperelastic production setting (F within 2 %), about 1 h
+	mkdir -p $(OUT)
+	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-best.h5 --refine-top 20 -j $(JOBS) --timeout 3600
+	$(CUPFLOW) rank $(OUT)/paper-best.h5 --load 16 --top 10 --fidelity hyperelastic
 
 paper-rigid:  ## all 1008 designs x 2, 9, 16 kPa, rigid, linear at the production mesh (about 12-15 h, under 2 GB a worker)
 	mkdir -p $(OUT)

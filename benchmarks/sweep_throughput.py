@@ -9,6 +9,13 @@ of all 1008 designs.
     python benchmarks/sweep_throughput.py --sample 6 --mesh-size 2.0 --workers 1,2,4
     python benchmarks/sweep_throughput.py --fidelities hyperelastic --sizes 2:1:0.5 --sample 24 --workers 2
 
+The floor of a study: ``--mesh-of hyperelastic --fidelities linear`` solves the
+linear fidelity on the hyperelastic production mesh with the same solver, i.e.
+meshing plus one analysis and factorisation a design (and a few back-substitutions),
+what no Newton method on that mesh can go below:
+
+    python benchmarks/sweep_throughput.py --fidelities linear --mesh-of hyperelastic --sample 24 --workers 2
+
 Two-stage mode: the real ``cupflow sweep --refine-top K --agreement-sample N``
 study of the whole spec with one worker count, kept in --results, and the
 throughput of each stage (stage 1: the linear screening of every design, a
@@ -23,11 +30,12 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from cupflow import load_study
 from cupflow.analysis import agreement
-from cupflow.result import FIDELITIES, SOLVERS, Fidelity
+from cupflow.result import FIDELITIES, PRODUCTION, SOLVERS, Fidelity
 from cupflow.store import read_results
 from cupflow.sweep import format_duration, make_plan, run_sweep, run_two_stage
 
@@ -45,10 +53,13 @@ def measure(
     sizes: tuple[float, float, float] | None = None,
     solver: str | None = None,
     results: Path | None = None,
+    mesh_of: str | None = None,
 ) -> dict[str, float | int | str]:
     study = load_study(spec)
     fid: str | Fidelity = fidelity
-    if sizes is not None:  # a graded mesh: bulk, channel walls, singular edges
+    if mesh_of is not None:  # another fidelity's production mesh and solver (no rim fallback: one mesh)
+        fid = replace(Fidelity(name=mesh_of), name=fidelity, rim_fallback=None)
+    elif sizes is not None:  # a graded mesh: bulk, channel walls, singular edges
         fid = Fidelity(name=fidelity, mesh_size=sizes[0], channel_size=sizes[1], edge_size=sizes[2], solver=solver)
     elif solver is not None:
         fid = Fidelity(name=fidelity, mesh_size=mesh_size, solver=solver)
@@ -95,6 +106,12 @@ def main() -> None:
     ap.add_argument("--sizes", default=None, metavar="MESH:CHANNEL:EDGE", help="a graded mesh's sizes in mm")
     ap.add_argument("--timeout", type=float, default=1800.0, help="seconds per design")
     ap.add_argument("--solver", default=None, choices=SOLVERS, help="sparse solver (default: the fidelity's)")
+    ap.add_argument(
+        "--mesh-of",
+        default=None,
+        choices=sorted(PRODUCTION),
+        help="solve on this fidelity's production mesh with its solver (e.g. linear on the hyperelastic mesh)",
+    )
     ap.add_argument("--two-stage", default=None, metavar="K,N", help="run the two-stage study: top K plus N sample")
     ap.add_argument("--refine-sizes", default=None, metavar="MESH:CHANNEL:EDGE", help="two-stage: stage 2's mesh")
     ap.add_argument(
@@ -122,6 +139,7 @@ def main() -> None:
                 sizes,  # type: ignore[arg-type]
                 args.solver,
                 args.results,
+                args.mesh_of,
             )
             rows.append(r)
             if r["failed"] == r["cases"]:
