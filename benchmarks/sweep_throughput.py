@@ -121,6 +121,8 @@ def main() -> None:
         help="the results file to keep: two-stage, resumed; otherwise one fresh file per fidelity and worker count",
     )
     args = ap.parse_args()
+    if args.mesh_of and (args.sizes or args.solver or args.mesh_size is not None):
+        ap.error("--mesh-of takes that fidelity's production mesh and solver: leave out --sizes, --solver, --mesh-size")
     if args.two_stage:
         two_stage(args)
         return
