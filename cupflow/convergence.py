@@ -489,8 +489,10 @@ def convergence_study(
                 msh = mesh_dir / f"{lv.tag()}.msh"
                 t0 = time.perf_counter()
                 try:
-                    # the level's sizes with the rest of the fidelity's mesh options (netgen, edge_mesh, rim)
-                    info = _cup_mesh(design, msh, pending[0][1])
+                    # the level's sizes with the rest of the fidelity's mesh options (netgen, edge_mesh,
+                    # rim): any pending element's fidelity, the mesh does not depend on the element
+                    _el, f_mesh, _dir, _key = pending[0]
+                    info = _cup_mesh(design, msh, f_mesh)
                     mesh_info = {k: v for k, v in info.to_dict().items() if k != "mesh_s"}
                     mesh_s = info.seconds
                 except CupflowError as err:

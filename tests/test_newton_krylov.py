@@ -111,7 +111,7 @@ def test_eisenstat_walker_forcing(solved) -> None:  # type: ignore[no-untyped-de
     opts = NewtonOptions()
     assert opts.krylov_forcing == "ew"
     fixed = solved(krylov_forcing="fixed")
-    ew = solved(krylov=DEFAULT_KRYLOV)  # the default (krylov None is DEFAULT_KRYLOV on this path)
+    ew = solved()
     _agree(fixed, ew, rel=1e-7)
     assert ew.timings["precon_solves"] < fixed.timings["precon_solves"]
     for a, b in zip(fixed.results, ew.results, strict=True):
@@ -140,7 +140,7 @@ def test_eisenstat_walker_forcing(solved) -> None:  # type: ignore[no-untyped-de
 
 def test_broyden_path_stays_available(solved) -> None:  # type: ignore[no-untyped-def]
     """krylov = 0: Broyden steps on each factorisation, the same answers."""
-    ref = solved(krylov=DEFAULT_KRYLOV)
+    ref = solved()
     bro = solved(krylov=0)
     _agree(ref, bro, rel=1e-7)
     assert bro.timings["broyden_steps"] > 0
