@@ -41,7 +41,7 @@ from cupflow.store.results import read_results
 from cupflow.study.dispatch import run_sweep
 from cupflow.study.estimate import format_duration
 from cupflow.study.plan import make_plan
-from cupflow.study.two_stage import run_two_stage
+from cupflow.study.stages import run_stages
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -188,7 +188,7 @@ def two_stage(args: argparse.Namespace) -> None:
         )
 
     print(f"two-stage study of {args.spec.name}: top {k} + sample {n}, stage 2 sizes {sizes or 'production'}")
-    run_two_stage(
+    run_stages(
         study,
         out,
         refine_top=k,

@@ -21,14 +21,16 @@ from cupflow.study.estimate import Estimate, estimate, format_duration
 from cupflow.study.executors import EXECUTORS, default_workers
 from cupflow.study.jobs import Solver
 from cupflow.study.plan import Plan, make_plan
-from cupflow.study.two_stage import (
+from cupflow.study.stages import (
     DEFAULT_REFINE_TOP,
+    DEFAULT_SHORTLIST,
     Refinement,
     make_screening_plan,
     refine_plan,
     refinement_fidelity,
-    run_two_stage,
+    run_stages,
     screening_fidelity,
+    shortlist_fidelity,
 )
 
 
@@ -72,13 +74,15 @@ def _fid_text(f: Fidelity) -> str:
     type=click.Choice(FIDELITIES),
     default=None,
     help="Solve every design at this fidelity [default: the spec's; a spec that names none runs the "
-    f"designer's study: every design screened, the best {DEFAULT_REFINE_TOP} at the hyperelastic fidelity].",
+    f"designer's study: every design screened, the best {DEFAULT_SHORTLIST} shortlisted at the "
+    f"hyperelastic fidelity on a uniform 2 mm mesh, their best {DEFAULT_REFINE_TOP} at its production mesh].",
 )
 @click.option(
     "--mesh-size",
     type=click.FloatRange(min=0, min_open=True),
     default=None,
-    help="A uniform element size in mm (default: the production sizes 1.19 / 0.595 / 0.297).",
+    help="A uniform element size in mm (default: the fidelity's production mesh; with --refine-top, "
+    "the screening's mesh).",
 )
 @click.option(
     "--substrate",
@@ -107,7 +111,8 @@ def _fid_text(f: Fidelity) -> str:
     metavar="K",
     help="Two stages: screen every design at the screening fidelity "
     f"({_fid_text(SCREENING)}; --fidelity/--mesh-size override it), then solve the K best "
-    "by F at the largest load at the hyperelastic fidelity, into the same file.",
+    "by F at the largest load at the hyperelastic fidelity, into the same file "
+    f"[the designer's study: {DEFAULT_REFINE_TOP}].",
 )
 @click.option(
     "--agreement-sample",
@@ -116,6 +121,15 @@ def _fid_text(f: Fidelity) -> str:
     metavar="N",
     help="With --refine-top: N more designs for stage 2, one from each of N equal-count strata of the "
     "screening ranking below the top K (drawn by --seed). Default 0.",
+)
+@click.option(
+    "--shortlist",
+    type=click.IntRange(min=0),
+    default=None,
+    metavar="M",
+    help="With --refine-top: a middle stage, the screening's best M at the hyperelastic fidelity on a "
+    f"uniform 2 mm mesh; the last stage refines the best K of those [default: 0, none; {DEFAULT_SHORTLIST} "
+    "in the designer's study].",
 )
 @click.option(
     "--refine-sizes",
@@ -172,6 +186,7 @@ def sweep(  # type: ignore[no-untyped-def]
     best,
     refine_top,
     agreement_sample,
+    shortlist,
     refine_sizes,
     dry_run,
     calibrate,
@@ -189,12 +204,17 @@ def sweep(  # type: ignore[no-untyped-def]
     A design that crashes, hangs past --timeout or returns non-finite numbers
     is stored as failed with its reason, and the sweep goes on.
 
-    With --refine-top K the sweep runs in two stages into the same file:
-    stage 1 solves every selected design at the screening fidelity, stage 2
-    the K best of them by stage 1's F at the largest load (plus the
-    --agreement-sample N) at the hyperelastic fidelity with its production
-    mesh.  Rerunning resumes either stage.  `cupflow results agreement`
-    then measures how well the screening ranks the designs.
+    With --refine-top K the sweep runs in stages into the same file: stage 1
+    solves every selected design at the screening fidelity; with --shortlist M
+    a middle stage solves its best M by F at the largest load at the
+    hyperelastic fidelity on a uniform 2 mm mesh; the last stage solves the K
+    best of the stage before (plus the --agreement-sample N) at the
+    hyperelastic fidelity with its production mesh.  A spec that names no
+    fidelity, swept without --fidelity, runs this designer's study (its M
+    and K in the help of --shortlist and --refine-top).  Rerunning resumes
+    any stage.
+    `cupflow results agreement` then measures how well the screening ranks
+    the designs.
 
     \b
     Example:
@@ -205,6 +225,7 @@ def sweep(  # type: ignore[no-untyped-def]
         cupflow sweep workflows/paper.toml -o paper.h5 --scheduler tcp://head:8786
         cupflow sweep workflows/paper.toml -o paper.h5 --refine-top 20 --agreement-sample 20
     """
+    designers = refine_top is None and fidelity is None and shortlist is None
     _check_combinations(
         limit=limit,
         sample=sample,
@@ -212,13 +233,14 @@ def sweep(  # type: ignore[no-untyped-def]
         best_of=best_of,
         refine_top=refine_top,
         agreement_sample=agreement_sample,
+        shortlist=shortlist,
         refine_sizes=refine_sizes,
     )
     sizes = _parse_sizes(refine_sizes)
     _check_output(output)
     study = load_study(spec)
-    if refine_top is None and fidelity is None and study.fidelity is None:
-        refine_top = DEFAULT_REFINE_TOP  # the designer's study
+    if designers and study.fidelity is None:
+        refine_top, shortlist = DEFAULT_REFINE_TOP, DEFAULT_SHORTLIST
     plan_options = {
         "fidelity": fidelity,
         "mesh_size": mesh_size,
@@ -233,10 +255,15 @@ def sweep(  # type: ignore[no-untyped-def]
     }
     workers = workers or default_workers()
     if refine_top is not None:
-        _two_stage(
+        _staged(
             study,
             output,
-            counts={"refine_top": refine_top, "agreement_sample": agreement_sample or 0, "refine_sizes": sizes},
+            counts={
+                "refine_top": refine_top,
+                "agreement_sample": agreement_sample or 0,
+                "shortlist": shortlist or 0,
+                "refine_sizes": sizes,
+            },
             plan_options=plan_options,
             run={"workers": workers, "executor": executor, "scheduler": scheduler},
             dry_run=dry_run,
@@ -294,6 +321,7 @@ def _check_combinations(
     best_of: str | None,
     refine_top: int | None,
     agreement_sample: int | None,
+    shortlist: int | None,
     refine_sizes: str | None,
 ) -> None:
     """Refuse the options that only mean something with another one, or that exclude each other."""
@@ -301,6 +329,8 @@ def _check_combinations(
         raise click.UsageError("--limit and --sample exclude each other: give one of them.")
     if agreement_sample is not None and refine_top is None:
         raise click.UsageError("--agreement-sample needs --refine-top: it adds designs to the second stage.")
+    if shortlist is not None and refine_top is None:
+        raise click.UsageError("--shortlist needs --refine-top: it chooses the designs of the last stage.")
     if refine_sizes is not None and refine_top is None:
         raise click.UsageError("--refine-sizes needs --refine-top: it sets the second stage's mesh.")
     if best is not None and best_of is None:
@@ -381,17 +411,18 @@ def _parse_sizes(text: str | None) -> tuple[float, ...] | None:
         raise click.BadParameter(str(err), param_hint="--refine-sizes") from None
 
 
-def _stage_head(stage: int, fid: Fidelity) -> str:
-    return f"stage {stage} ({'screening' if stage == 1 else 'refinement'}, {_fid_text(fid)}):"
+def _stage_head(stage: int, name: str, fid: Fidelity) -> str:
+    return f"stage {stage} ({name}, {_fid_text(fid)}):"
 
 
-def _echo_choice(choice: Refinement) -> None:
+def _echo_choice(choice: Refinement, stage: int) -> None:
     if choice.provisional:
-        click.echo(f"stage 2 choice: {'; '.join(choice.notes)}")
+        click.echo(f"stage {stage} choice: {'; '.join(choice.notes)}")
         return
     ranks = ", ".join(str(choice.rank_of(d)) for d in choice.sample)
     click.echo(
-        f"stage 2 choice: the top {len(choice.top)} of {len(choice.ranked)} ranked by F at {choice.load_kPa:g} kPa"
+        f"stage {stage} choice: the top {len(choice.top)} of {len(choice.ranked)} "
+        f"ranked by F at {choice.load_kPa:g} kPa"
         + (f" + {len(choice.sample)} rank-stratified (screening ranks {ranks})" if choice.sample else "")
     )
     for note in choice.notes:
@@ -413,7 +444,7 @@ def _plan_json(plan: Plan, est: Estimate) -> dict[str, Any]:
     }
 
 
-def _two_stage(  # type: ignore[no-untyped-def]
+def _staged(  # type: ignore[no-untyped-def]
     study,
     output,
     *,
@@ -425,31 +456,34 @@ def _two_stage(  # type: ignore[no-untyped-def]
     progress,
     as_json,
 ) -> None:
-    """``sweep --refine-top``: the dry run, or both stages with a summary after each."""
+    """``sweep --refine-top``: the dry run, or every stage with a summary after each."""
     if dry_run:
-        _two_stage_dry_run(study, output, counts, plan_options, run["workers"], calibrate, as_json)
+        _staged_dry_run(study, output, counts, plan_options, run["workers"], calibrate, as_json)
         return
+    last = 3 if counts["shortlist"] else 2
+    heads = {
+        "screening": (1, "screening", screening_fidelity(plan_options["fidelity"], plan_options["mesh_size"])),
+        "shortlist": (2, "shortlist", shortlist_fidelity()),
+        "refinement": (last, "refinement", refinement_fidelity(counts["refine_sizes"])),
+    }
 
     def report(step: str, value: Any) -> None:
         if as_json:
             return
-        if step == "selection":
-            _echo_choice(value)
+        if step in ("shortlist-selection", "selection"):
+            _echo_choice(value, 2 if step == "shortlist-selection" else last)
         else:
-            stage = 1 if step == "screening" else 2
-            fid = screening_fidelity(plan_options["fidelity"], plan_options["mesh_size"])
-            head = _stage_head(stage, fid if stage == 1 else refinement_fidelity(counts["refine_sizes"]))
-            _echo_summary(head, value, output, "  ")
+            _echo_summary(_stage_head(*heads[step]), value, output, "  ")
 
-    summary = run_two_stage(
+    summary = run_stages(
         study, output, **counts, **plan_options, **run, progress=progress, on_stage=report, solver=_solver()
     )
     if as_json:
         _echo_json(summary.to_json())
-    _exit_on_failures(summary.screening.failed + summary.refined.failed, output)
+    _exit_on_failures(summary.failed, output)
 
 
-def _two_stage_dry_run(
+def _staged_dry_run(
     study: Study,
     output: str,
     counts: dict[str, Any],
@@ -458,44 +492,56 @@ def _two_stage_dry_run(
     calibrate: bool,
     as_json: bool,
 ) -> None:
-    """Print both stages' plans and time estimates, or them as JSON; solve nothing."""
+    """Print every stage's plan and time estimate, or them as JSON; solve nothing."""
     first = make_screening_plan(
         study, output, refine_top=counts["refine_top"], agreement_sample=counts["agreement_sample"], **plan_options
     )
-    second, choice = refine_plan(
-        first,
+    again = {key: plan_options[key] for key in ("seed", "retry_failed", "timeout")}
+    est1 = estimate(first, output, workers, calibrate=calibrate, timeout=plan_options["timeout"], solver=_solver())
+    stages: list[tuple[str, Plan, Estimate, Refinement | None]] = [("screening", first, est1, None)]
+    before = first
+    if counts["shortlist"]:
+        short, short_choice = refine_plan(
+            first, output, counts["shortlist"], **again, fidelity=shortlist_fidelity(), option="--shortlist"
+        )
+        stages.append(("shortlist", short, estimate(short, output, workers, calibrate=False), short_choice))
+        before = short
+    last, choice = refine_plan(
+        before,
         output,
         counts["refine_top"],
         counts["agreement_sample"],
-        seed=plan_options["seed"],
-        retry_failed=plan_options["retry_failed"],
-        timeout=plan_options["timeout"],
-        refine_sizes=counts["refine_sizes"],
+        **again,
+        fidelity=refinement_fidelity(counts["refine_sizes"]),
     )
-    est1 = estimate(first, output, workers, calibrate=calibrate, timeout=plan_options["timeout"], solver=_solver())
-    est2 = estimate(second, output, workers, calibrate=False)  # no hyperelastic solve just to estimate
+    # no hyperelastic solve just to estimate
+    stages.append(("refinement", last, estimate(last, output, workers, calibrate=False), choice))
     if as_json:
-        _echo_json(
-            {
-                "study": study.name,
-                "loads_kPa": list(study.loads),
-                "substrate": first.study.substrate.params(),
-                "workers": workers,
-                "screening": _plan_json(first, est1),
-                "selection": choice.to_json(),
-                "refinement": _plan_json(second, est2),
-            }
-        )
+        doc: dict[str, Any] = {
+            "study": study.name,
+            "loads_kPa": list(study.loads),
+            "substrate": first.study.substrate.params(),
+            "workers": workers,
+            "screening": _plan_json(first, est1),
+        }
+        if counts["shortlist"]:
+            doc["shortlist"] = {"selection": stages[1][3].to_json(), **_plan_json(stages[1][1], stages[1][2])}  # type: ignore[union-attr]
+        doc["selection"] = choice.to_json()
+        doc["refinement"] = _plan_json(last, stages[-1][2])
+        doc["estimate_wall_s"] = sum(est.wall_s for _, _, est, _ in stages)
+        _echo_json(doc)
         return
     click.echo(
         f"study {study.name}: {len(study.loads)} loads ({', '.join(f'{p:g}' for p in study.loads)} kPa), "
         f"{first.study.substrate.kind} substrate"
     )
-    for stage, plan, est in ((1, first, est1), (2, second, est2)):
-        if stage == 2:
-            _echo_choice(choice)
+    for stage, (name, plan, est, picked) in enumerate(stages, start=1):
+        if picked is not None:
+            _echo_choice(picked, stage)
         click.echo(
-            f"{_stage_head(stage, plan.fidelity)} {len(plan.designs)} designs = {plan.n_cases} cases; "
+            f"{_stage_head(stage, name, plan.fidelity)} {len(plan.designs)} designs = {plan.n_cases} cases; "
             f"already stored: {plan.skipped}; {_to_run_text(plan)}"
         )
         click.echo(f"  {_estimate_text(est, workers)}")
+    if len(stages) > 1:
+        click.echo(f"estimate, every stage: {format_duration(sum(est.wall_s for _, _, est, _ in stages))}")

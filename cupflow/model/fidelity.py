@@ -276,6 +276,13 @@ class Fidelity:
 #: estimate (up to about 17 % of the largest |F| off), not a value to quote.
 SCREENING = Fidelity(name="linear", mesh_size=4.0, channel_size=1.5, netgen=False, quadrature="exact")
 
+#: The shortlist of the designer's study (``cupflow sweep --shortlist M``): the screening's best
+#: M at the hyperelastic fidelity on a uniform 2 mm mesh, to choose the designs the production
+#: mesh solves.  The linear screening misses the large-deformation gain, which differs by design
+#: (it grows with W); this mesh sees it at about 3.5 s a design in a 2-worker sweep, and ranks
+#: as the production mesh does (docs/performance.md, "The designer's study").
+SHORTLIST = Fidelity(name="hyperelastic", mesh_size=2.0)
+
 
 def resolve_fidelity(
     name: str = "hyperelastic",

@@ -12,7 +12,7 @@ Failures never stop a sweep.  A job whose solver raises, returns garbage
 becomes ``failed`` records with the reason.  Re-running the same command
 skips the cases already stored; ``retry_failed`` re-runs the failed ones.
 
-A two-stage study (:func:`run_two_stage`) is two such sweeps into one file:
+A two-stage study (:func:`run_stages`) is two such sweeps into one file:
 every design at the screening fidelity (:data:`cupflow.model.fidelity.SCREENING`), then
 the best of them by that F, plus a rank-stratified sample, at the hyperelastic
 fidelity (:func:`refine_plan`).

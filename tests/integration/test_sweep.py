@@ -33,7 +33,7 @@ from cupflow.study.dispatch import run_sweep
 from cupflow.study.executors import DaskRunner
 from cupflow.study.jobs import Job, JobOutcome, job_records
 from cupflow.study.plan import make_plan, stratified_sample
-from cupflow.study.two_stage import make_screening_plan, refine_plan, run_two_stage
+from cupflow.study.stages import make_screening_plan, refine_plan, run_stages
 
 HERE = Path(__file__).parent
 ROOT = HERE.parents[1]
@@ -244,6 +244,22 @@ def test_a_solver_error_fails_every_load():
 # Two-stage plans ---------------------------------------------------------------------------------
 
 
+def gain_solve(design, loads, fidelity=None, **kwargs):
+    """fake_solve, with a large-deformation gain at the hyperelastic fidelity that grows with R
+    (dV times 1 + 3 (R - 1)): it reorders the designs the linear fidelity ranks by R - H1, as the
+    real gain (growing with W) reorders the reference study's."""
+    out = fake_solve(design, loads, fidelity=fidelity)
+    if fidelity is None or fidelity.name != "hyperelastic":
+        return out
+    gain = 1.0 + 3.0 * (design.R - 1.0)
+
+    def scaled(r):
+        dP = boyle_dP(r.dV_mm3 * gain, design.V0)
+        return replace(r, dV_mm3=r.dV_mm3 * gain, dP_kPa=dP, F_N=attachment_force(dP, design.A))
+
+    return replace(out, results=[scaled(r) for r in out.results])
+
+
 def _expected_ranking(study):
     """fake_solve's F at any load orders the designs by R - H1 (distinct here), best first."""
     return sorted(study.designs, key=lambda d: d.H1 - d.R)
@@ -295,7 +311,7 @@ def test_refine_plan_picks_the_top_k_and_one_design_per_rank_stratum(tmp_path, r
     plan, choice = refine_plan(screening, path, 20, 2)
     assert plan.designs == ranking
     assert choice.notes == [
-        "--refine-top 20 is more than the 12 ranked design(s): refining all 12",
+        "--refine-top 20 is more than the 12 ranked design(s): taking all 12",
         "--agreement-sample 2 is more than the 0 design(s) ranked below the top 12: no sample",
     ]
 
@@ -310,7 +326,7 @@ def test_refine_plan_leaves_failed_screening_cases_unranked(tmp_path, ranked_spe
     _store_in_process(path, make_screening_plan(study, path, refine_top=2))  # the other 11
     plan, choice = refine_plan(screening, path, 2)
     assert choice.ranked == ranking[1:] and choice.unranked == 1 and plan.designs == ranking[1:3]
-    assert "1 design(s) have no ok stage-1 result at 16 kPa (failed)" in choice.notes[0]
+    assert "1 design(s) have no ok result at 16 kPa in the stage before (failed)" in choice.notes[0]
 
 
 @pytest.mark.parametrize(
@@ -379,7 +395,7 @@ def test_two_stage_stores_both_fidelities_and_resumes_without_solving_again(tmp_
     second, choice = refine_plan(screening, path, 3, 2, seed=4)
     _store_in_process(path, replace(second, jobs=second.jobs[:1]))
     steps = []
-    summary = run_two_stage(
+    summary = run_stages(
         study,
         path,
         refine_top=3,
@@ -403,9 +419,7 @@ def test_two_stage_stores_both_fidelities_and_resumes_without_solving_again(tmp_
     assert len(hyp) == 10 and (hyp["mesh_size"] == Fidelity(name="hyperelastic").mesh_size).all()
     assert set(hyp["design"]) == {d.label() for d in choice.designs}
     # again: nothing to do
-    again = run_two_stage(
-        study, path, refine_top=3, agreement_sample=2, seed=4, workers=2, progress=False, solver=solver
-    )
+    again = run_stages(study, path, refine_top=3, agreement_sample=2, seed=4, workers=2, progress=False, solver=solver)
     assert (again.screening.done, again.refined.done, again.refined.skipped) == (0, 0, 10)
     assert len(read_results(path, superseded=True)) == 34
     json.dumps(again.to_json())
@@ -418,12 +432,39 @@ def test_two_stage_stores_both_fidelities_and_resumes_without_solving_again(tmp_
     assert a.k_needed == max(choice.rank_of(d) for d in choice.designs) >= 9
 
 
+def test_a_shortlist_chooses_the_last_stage_by_its_own_ranking(tmp_path, ranked_spec, fake):
+    """Three stages: the screening's best 5, then the best 3 of those by the shortlist's F.  With
+    a gain the screening misses, the last stage holds a design of screening rank 5 (R 1.25, H1 2)
+    and not the screening's second (R 1, H1 1), which a two-stage study would refine."""
+    solver = fake("gain_solve")
+    out = tmp_path / "r.h5"
+    base = ["sweep", str(ranked_spec), "-o", str(out), "-j", "2", "--no-progress", "--refine-top", "3"]
+    r = CliRunner().invoke(main, [*base, "--shortlist", "5", "--dry-run", "--no-calibrate"], obj={"solver": solver})
+    assert r.exit_code == 0, r.output
+    assert "stage 2 (shortlist, hyperelastic, mesh size 2 mm): 5 designs" in r.output
+    assert "stage 3 (refinement, hyperelastic" in r.output and "estimate, every stage:" in r.output
+    r = CliRunner().invoke(main, [*base, "--shortlist", "5", "--json"], obj={"solver": solver})
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert [row["screening_rank"] for row in doc["shortlist"]["selection"]["top"]] == [1, 2, 3, 4, 5]
+    assert doc["shortlist"]["done"] == 10 and doc["refinement"]["done"] == 6
+    df = read_results(out)
+    final = df[(df["fidelity"] == "hyperelastic") & (df["edge_mesh"] == "aniso")]
+    chosen = {(d.R, d.H1) for d in final[["R", "H1"]].itertuples()}
+    assert chosen == {(1.25, 1.0), (1.25, 1.5), (1.25, 2.0)}
+    # the shortlist's M must exceed K, and needs --refine-top
+    r = CliRunner().invoke(main, [*base, "--shortlist", "3"], obj={"solver": solver})
+    assert r.exit_code != 0 and "--shortlist 3 must be more than --refine-top 3" in r.output
+    r = CliRunner().invoke(main, ["sweep", str(ranked_spec), "-o", str(out), "--shortlist", "5"])
+    assert r.exit_code == 2 and "--shortlist needs --refine-top" in r.output
+
+
 def test_two_stage_on_dask(tmp_path, ranked_spec, fake):
     pytest.importorskip("distributed")
     solver = fake("fake_solve")
     path = tmp_path / "r.h5"
     study = load_study(ranked_spec)
-    summary = run_two_stage(
+    summary = run_stages(
         study, path, refine_top=2, limit=6, workers=2, executor="dask", processes=False, progress=False, solver=solver
     )
     assert (summary.screening.done, summary.refined.done) == (12, 4)
@@ -529,7 +570,7 @@ def test_cli_two_stage_sweep_dry_run_run_and_resume(tmp_path, ranked_spec, fake)
 
     head = f"stage 1 (screening, {_fid_text(SCREENING)}): 12 designs = 24 cases"
     assert lines[1].startswith(head), lines[1]
-    assert "chosen once stage 1 is stored" in r.output and "stage 2 (refinement, hyperelastic" in r.output
+    assert "chosen once it is stored" in r.output and "stage 2 (refinement, hyperelastic" in r.output
     assert not out.exists()
     r = runner.invoke(main, [*base, "--agreement-sample", "3"], obj={"solver": solver})
     assert r.exit_code == 0, r.output
@@ -547,7 +588,7 @@ def test_cli_two_stage_sweep_dry_run_run_and_resume(tmp_path, ranked_spec, fake)
     # K beyond the designs: clamped, and said
     r = runner.invoke(main, [*base[:-1], "20"], obj={"solver": solver})
     assert r.exit_code == 0, r.output
-    assert "note: --refine-top 20 is more than the 12 ranked design(s): refining all 12" in r.stdout
+    assert "note: --refine-top 20 is more than the 12 ranked design(s): taking all 12" in r.stdout
     assert f"{stage2}: 12 done, 0 failed, 12 skipped" in r.stdout
     df = read_results(out)
     assert (df["fidelity"].value_counts() == 24).all()
@@ -740,7 +781,7 @@ height_sum = 7.0
 
 
 def test_refinement_fidelity_sizes() -> None:
-    from cupflow.study.two_stage import refinement_fidelity
+    from cupflow.study.stages import refinement_fidelity
 
     assert refinement_fidelity() == Fidelity(name="hyperelastic")
     f = refinement_fidelity((2.0, 1.0, 0.5))
@@ -765,9 +806,11 @@ def test_cli_refine_sizes_refuses_bad_values(tmp_path: Path) -> None:
 
 
 def test_cli_sweep_of_a_spec_without_a_fidelity_is_the_designers_study(tmp_path, ranked_spec, fake):
-    """No --fidelity, no fidelity in the spec: screen every design, then the best K at the
-    hyperelastic production setting (K = DEFAULT_REFINE_TOP, clamped to the 12 designs here)."""
-    from cupflow.study.two_stage import DEFAULT_REFINE_TOP
+    """No --fidelity, no fidelity in the spec: screen every design, shortlist the best M at the
+    hyperelastic fidelity on the uniform 2 mm mesh, then the best K of those at the production
+    setting (M = DEFAULT_SHORTLIST and K = DEFAULT_REFINE_TOP, clamped to the 12 designs here)."""
+    from cupflow.model.fidelity import SHORTLIST
+    from cupflow.study.stages import DEFAULT_REFINE_TOP, DEFAULT_SHORTLIST
 
     solver = fake("fake_solve")
     out = tmp_path / "r.h5"
@@ -776,8 +819,12 @@ def test_cli_sweep_of_a_spec_without_a_fidelity_is_the_designers_study(tmp_path,
     df = read_results(out)
     lin, hyp = df[df["fidelity"] == "linear"], df[df["fidelity"] == "hyperelastic"]
     assert len(lin) == 24 and (lin["mesh_size"] == SCREENING.mesh_size).all()
-    assert len(hyp) == 24 and (hyp["edge_mesh"] == "aniso").all()  # every design, as 12 < K
+    short, final = hyp[hyp["edge_mesh"] != "aniso"], hyp[hyp["edge_mesh"] == "aniso"]
+    assert len(short) == 24 and (short["mesh_size"] == SHORTLIST.mesh_size).all()  # every design, as 12 < M
+    assert len(final) == 24  # every design, as 12 < K
+    assert f"--shortlist {DEFAULT_SHORTLIST} is more than the 12" in r.output
     assert DEFAULT_REFINE_TOP > 12 and f"--refine-top {DEFAULT_REFINE_TOP} is more than the 12" in r.output
+    assert "stage 2 (shortlist, hyperelastic, mesh size 2 mm)" in r.output and "stage 3 (refinement" in r.output
     # --fidelity solves every design at that one fidelity
     one = tmp_path / "one.h5"
     r = CliRunner().invoke(

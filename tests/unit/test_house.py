@@ -11,7 +11,7 @@ from cupflow import fidelities, load_study
 from cupflow.model.fidelity import FIDELITIES, SETTINGS, Fidelity, resolve_fidelity
 from cupflow.model.solvers import SOLVER_TABLE, SOLVERS
 from cupflow.study.plan import make_plan
-from cupflow.study.two_stage import refinement_fidelity, screening_fidelity
+from cupflow.study.stages import refinement_fidelity, screening_fidelity
 
 PACKAGE = Path(__file__).parents[2] / "cupflow"
 PAPER = Path(__file__).parents[2] / "workflows" / "paper.toml"

@@ -1,6 +1,10 @@
-"""A two-stage study: every design screened at the linear fidelity, the best solved at the hyperelastic one.
+"""A staged study: every design screened at the linear fidelity, the best solved at the hyperelastic one.
 
-Both stages are plain sweeps (:func:`cupflow.study.dispatch.run_sweep`) into one results file.
+Two stages (screening, refinement), or three with a shortlist between them: the screening's
+best M at the hyperelastic fidelity on a coarse mesh (:data:`~cupflow.model.fidelity.SHORTLIST`),
+whose best K go on to the production mesh.  Each stage is a plain sweep
+(:func:`cupflow.study.dispatch.run_sweep`) into one results file, chosen from the stored
+ranking of the stage before.
 """
 
 from __future__ import annotations
@@ -12,23 +16,22 @@ from typing import Any
 
 from cupflow.errors import SpecError
 from cupflow.model.design import Design, Study
-from cupflow.model.fidelity import SCREENING, Fidelity, resolve_fidelity, sized
+from cupflow.model.fidelity import SCREENING, SHORTLIST, Fidelity, resolve_fidelity, sized
 from cupflow.model.ids import case_id
 from cupflow.store.results import read_results
 from cupflow.study.dispatch import SweepSummary, run_sweep
 from cupflow.study.jobs import Solver
 from cupflow.study.plan import Plan, make_plan, plan_for, stored_status, stratified_sample
 
-#: Stage 1 of a two-stage study (:func:`run_two_stage`, ``cupflow sweep --refine-top``):
-#: the screening fidelity (:data:`cupflow.model.fidelity.SCREENING`, chosen by
-#: ``benchmarks/screening.py``), as keyword arguments of :class:`~cupflow.model.fidelity.Fidelity`.
-
-
 #: K of the designer's study (``cupflow sweep`` on a spec that names no fidelity): the screening's
 #: top K go to the hyperelastic fidelity.  Measured: at 16 kPa the hyperelastic top 10 of a
 #: 58-design stratified sample needed the screening's top 18 (docs/performance.md, "Screening and
 #: its agreement with the hyperelastic ranking").
 DEFAULT_REFINE_TOP = 20
+
+#: M of the designer's study: the screening's best M go to the shortlist
+#: (:data:`~cupflow.model.fidelity.SHORTLIST`), whose best K go to the production mesh.
+DEFAULT_SHORTLIST = 150
 
 
 def screening_fidelity(fidelity: str | Fidelity | None = None, mesh_size: float | None = None) -> Fidelity:
@@ -48,6 +51,21 @@ def refinement_fidelity(sizes: Sequence[float] | None = None) -> Fidelity:
     if sizes and len(sizes) > 3:
         raise SpecError(f"--refine-sizes {sizes}: give mesh[:channel[:edge]] sizes in mm, at most three.")
     return sized("hyperelastic", [float(x) for x in sizes or ()]) if sizes else resolve_fidelity("hyperelastic")
+
+
+def shortlist_fidelity() -> Fidelity:
+    """The shortlist's fidelity: :data:`~cupflow.model.fidelity.SHORTLIST`."""
+    return SHORTLIST
+
+
+def _check_shortlist(shortlist: int, refine_top: int) -> None:
+    if isinstance(shortlist, bool) or not isinstance(shortlist, int) or shortlist < 0:
+        raise SpecError(f"--shortlist {shortlist}: give a number of designs, 0 (no shortlist) or more.")
+    if shortlist and shortlist <= refine_top:
+        raise SpecError(
+            f"--shortlist {shortlist} must be more than --refine-top {refine_top}: the shortlist's best "
+            f"{refine_top} go on to the production mesh (or give --shortlist 0 for none)."
+        )
 
 
 def _check_counts(refine_top: int, agreement_sample: int) -> None:
@@ -143,20 +161,23 @@ def refine_plan(
     seed: int = 0,
     retry_failed: bool = False,
     timeout: float | None = None,
-    refine_sizes: Sequence[float] | None = None,
+    fidelity: Fidelity | None = None,
+    option: str = "--refine-top",
 ) -> tuple[Plan, Refinement]:
-    """Stage 2 of a two-stage study, chosen from the stage-1 results stored in ``path``.
+    """The next stage of a staged study, chosen from the results of the stage ``screening``
+    (the plan before it) stored in ``path``.
 
-    The top ``refine_top`` designs by stage 1's F at the study's largest load,
+    The top ``refine_top`` designs by that stage's F at the study's largest load,
     plus ``agreement_sample`` more drawn across the rest of the ranking (see
-    :class:`Refinement`), at :func:`refinement_fidelity`.  Both counts are
-    clamped to the designs there are, with a note.  ``refine_sizes`` sets stage 2's
-    mesh (:func:`refinement_fidelity`).  While stage 1 is not
-    stored at that load the choice cannot be made: the plan is then
-    provisional (its designs stand in for counting and estimates only).
+    :class:`Refinement`), at ``fidelity`` (default :func:`refinement_fidelity`, the
+    production mesh).  Both counts are clamped to the designs there are, with a
+    note.  While the stage before is not stored at that load the choice cannot be
+    made: the plan is then provisional (its designs stand in for counting and
+    estimates only).  ``option`` names the count in the notes (``--shortlist`` for
+    the middle stage).
     """
     _check_counts(refine_top, agreement_sample)
-    study, fid = screening.study, refinement_fidelity(refine_sizes)
+    study, fid = screening.study, fidelity or refinement_fidelity()
     load = float(max(study.loads))
     stored = stored_status(path)
     at_load = {case_id(d, study.substrate, load, screening.fidelity): d for d in screening.designs}
@@ -172,8 +193,8 @@ def refine_plan(
             [],
             provisional=True,
             notes=[
-                f"stage 1 has {waiting} design(s) still to solve at {load:g} kPa: stage 2's {n} designs "
-                "are chosen once stage 1 is stored"
+                f"the stage before has {waiting} design(s) still to solve at {load:g} kPa: this stage's "
+                f"{n} designs are chosen once it is stored"
             ],
         )
         return plan_for(study, ref.top, fid, stored, retry_failed, timeout), ref
@@ -184,12 +205,12 @@ def refine_plan(
     notes: list[str] = []
     unranked = len(at_load) - len(ranked)
     if unranked:
-        notes.append(f"{unranked} design(s) have no ok stage-1 result at {load:g} kPa (failed) and are not ranked")
+        notes.append(
+            f"{unranked} design(s) have no ok result at {load:g} kPa in the stage before (failed) and are not ranked"
+        )
     k = min(refine_top, len(ranked))
     if k < refine_top:
-        notes.append(
-            f"--refine-top {refine_top} is more than the {len(ranked)} ranked design(s): refining all {len(ranked)}"
-        )
+        notes.append(f"{option} {refine_top} is more than the {len(ranked)} ranked design(s): taking all {len(ranked)}")
     top, rest = ranked[:k], ranked[k:]
     sample: list[Design] = []
     n = min(agreement_sample, len(rest))
@@ -206,29 +227,48 @@ def refine_plan(
 
 
 @dataclass
-class TwoStageSummary:
-    """What a two-stage study did: stage 1 (screening), the choice, stage 2 (refinement)."""
+class StageRun:
+    """One stage after the first: how its designs were chosen, its fidelity, its sweep."""
+
+    choice: Refinement
+    fidelity: Fidelity
+    summary: SweepSummary
+
+    def to_json(self) -> dict[str, Any]:
+        return {"selection": self.choice.to_json(), "fidelity": self.fidelity.params(), **self.summary.to_json()}
+
+
+@dataclass
+class StagedSummary:
+    """What a staged study did: stage 1 (screening), the shortlist if any, the refinement."""
 
     screening_fidelity: Fidelity
     screening: SweepSummary
     refinement: Refinement
     refined_fidelity: Fidelity
     refined: SweepSummary
+    shortlist: StageRun | None = None
+
+    @property
+    def failed(self) -> int:
+        return self.screening.failed + self.refined.failed + (self.shortlist.summary.failed if self.shortlist else 0)
 
     def to_json(self) -> dict[str, Any]:
-        return {
-            "screening": {"fidelity": self.screening_fidelity.params(), **self.screening.to_json()},
-            "selection": self.refinement.to_json(),
-            "refinement": {"fidelity": self.refined_fidelity.params(), **self.refined.to_json()},
-        }
+        doc: dict[str, Any] = {"screening": {"fidelity": self.screening_fidelity.params(), **self.screening.to_json()}}
+        if self.shortlist is not None:
+            doc["shortlist"] = self.shortlist.to_json()
+        doc["selection"] = self.refinement.to_json()
+        doc["refinement"] = {"fidelity": self.refined_fidelity.params(), **self.refined.to_json()}
+        return doc
 
 
-def run_two_stage(
+def run_stages(
     study: Study,
     path: str | Path,
     *,
     refine_top: int,
     agreement_sample: int = 0,
+    shortlist: int = 0,
     seed: int = 0,
     fidelity: str | Fidelity | None = None,
     mesh_size: float | None = None,
@@ -243,19 +283,23 @@ def run_two_stage(
     on_stage: Callable[[str, Any], None] | None = None,
     solver: Solver | None = None,
     **selection: Any,
-) -> TwoStageSummary:
+) -> StagedSummary:
     """Screen every design at the linear fidelity, then solve the best at the hyperelastic one.
 
-    Stage 1 is :func:`make_screening_plan` run by :func:`run_sweep`; stage 2 is
-    :func:`refine_plan` (the top ``refine_top`` by stage 1's F at the largest
-    load, plus ``agreement_sample`` rank-stratified others) run the same way,
-    into the same results file.  Both stages skip what is stored, so running it
-    again resumes (a kill in stage 2 keeps every stage-1 case).
-    ``on_stage(name, value)`` is called after each step: ``("screening",
-    SweepSummary)``, ``("selection", Refinement)``, ``("refinement", SweepSummary)``.
-    ``selection`` takes :func:`make_plan`'s ``limit``, ``sample``, ``substrate``,
-    ``best_of`` and ``best``.
+    Stage 1 is :func:`make_screening_plan` run by :func:`run_sweep`.  With
+    ``shortlist`` M > 0 a middle stage solves the screening's best M at
+    :data:`~cupflow.model.fidelity.SHORTLIST`; the last stage is :func:`refine_plan`
+    on the stage before (the top ``refine_top`` by its F at the largest load, plus
+    ``agreement_sample`` rank-stratified others) at :func:`refinement_fidelity`
+    (``refine_sizes``), run the same way, into the same results file.  Every stage
+    skips what is stored, so running it again resumes (a kill in a later stage keeps
+    every earlier case).  ``on_stage(name, value)`` is called after each step:
+    ``("screening", SweepSummary)``, with a shortlist ``("shortlist-selection",
+    Refinement)`` and ``("shortlist", SweepSummary)``, then ``("selection",
+    Refinement)``, ``("refinement", SweepSummary)``.  ``selection`` takes
+    :func:`make_plan`'s ``limit``, ``sample``, ``substrate``, ``best_of`` and ``best``.
     """
+    _check_shortlist(shortlist, refine_top)
     run: dict[str, Any] = {
         "workers": workers,
         "executor": executor,
@@ -263,6 +307,11 @@ def run_two_stage(
         "processes": processes,
         "solver": solver,
     }
+
+    def step(name: str, value: Any) -> None:
+        if on_stage is not None:
+            on_stage(name, value)
+
     screening = make_screening_plan(
         study,
         path,
@@ -276,21 +325,35 @@ def run_two_stage(
         **selection,
     )
     first = run_sweep(screening, path, progress=progress, desc="stage 1", **run)
-    if on_stage is not None:
-        on_stage("screening", first)
+    step("screening", first)
+    before, middle = screening, None
+    if shortlist:
+        short, short_choice = refine_plan(
+            screening,
+            path,
+            shortlist,
+            seed=seed,
+            retry_failed=retry_failed,
+            timeout=timeout,
+            fidelity=shortlist_fidelity(),
+            option="--shortlist",
+        )
+        step("shortlist-selection", short_choice)
+        swept = run_sweep(short, path, progress=progress, desc="shortlist", **run)
+        middle = StageRun(short_choice, short.fidelity, swept)
+        step("shortlist", swept)
+        before = short
     refine, choice = refine_plan(
-        screening,
+        before,
         path,
         refine_top,
         agreement_sample,
         seed=seed,
         retry_failed=retry_failed,
         timeout=timeout,
-        refine_sizes=refine_sizes,
+        fidelity=refinement_fidelity(refine_sizes),
     )
-    if on_stage is not None:
-        on_stage("selection", choice)
-    second = run_sweep(refine, path, progress=progress, desc="stage 2", **run)
-    if on_stage is not None:
-        on_stage("refinement", second)
-    return TwoStageSummary(screening.fidelity, first, choice, refine.fidelity, second)
+    step("selection", choice)
+    second = run_sweep(refine, path, progress=progress, desc="refinement", **run)
+    step("refinement", second)
+    return StagedSummary(screening.fidelity, first, choice, refine.fidelity, second, middle)

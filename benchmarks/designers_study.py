@@ -1,0 +1,136 @@
+"""How the designer's study's stages hold the hyperelastic top 10, measured on stored results.
+
+    PYTHONPATH=. python benchmarks/designers_study.py --screening screen.h5 --reference ref.h5 \\
+        --production prod.h5 [--study study.h5] [--load 16] [--top 10]
+
+Four results files of the same designs (workflows/paper.toml), each read by cupflow's own reader:
+
+* ``--screening``: every design at the screening fidelity (linear, 4 / 1.5 mm);
+* ``--reference``: every design at the shortlist's fidelity (hyperelastic, uniform 2 mm), the
+  reference ranking;
+* ``--production``: the reference's best designs at the hyperelastic production setting;
+* ``--study`` (optional): a run of the designer's study (``cupflow sweep workflows/paper.toml``),
+  whose production top 10 is checked against the true one.
+
+Printed: how deep in the screening's ranking the reference's best lie (the M a shortlist needs),
+how the reference ranks against production (the K the last stage needs), the bound that no
+design below the production-solved ones can enter the production top 10, and for each (M, K)
+whether a study with them would return the true top 10.  Figures go to docs/performance.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.stats import spearmanr
+
+from cupflow.model.design import DESIGN_COLUMNS
+from cupflow.store.results import read_results
+
+
+def ranked(path: Path, load: float, *, fidelity: str, edge_mesh: str | None = None, mesh_size: float | None = None):
+    """ok cases of one fidelity (and edge mesh / bulk size) at ``load``, best F first, one row a design."""
+    df = read_results(path)
+    sel = df[(df["status"] == "ok") & (df["fidelity"] == fidelity) & np.isclose(df["p_in_kPa"], load)]
+    if edge_mesh is not None:
+        sel = sel[sel["edge_mesh"] == edge_mesh]
+    if mesh_size is not None:
+        sel = sel[np.isclose(sel["mesh_size"], mesh_size)]
+    sel = sel.sort_values(["F_N", "design"], ascending=[False, True], kind="mergesort")
+    sel = sel.drop_duplicates("design")
+    return sel.reset_index(drop=True).assign(rank=lambda d: np.arange(1, len(d) + 1))
+
+
+def depth(order: list[str], wanted: list[str]) -> int:
+    """The smallest M for which ``order[:M]`` holds every design of ``wanted``."""
+    pos = {d: i + 1 for i, d in enumerate(order)}
+    return max(pos.get(d, len(order) + 1) for d in wanted)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--screening", type=Path, required=True)
+    ap.add_argument("--reference", type=Path, required=True)
+    ap.add_argument("--production", type=Path, required=True, nargs="+")
+    ap.add_argument("--study", type=Path, default=None)
+    ap.add_argument("--load", type=float, default=16.0)
+    ap.add_argument("--top", type=int, default=10)
+    args = ap.parse_args(argv)
+    top = args.top
+
+    lin = ranked(args.screening, args.load, fidelity="linear")
+    ref = ranked(args.reference, args.load, fidelity="hyperelastic", edge_mesh="iso", mesh_size=2.0)
+    prod = pd.concat([ranked(p, args.load, fidelity="hyperelastic", edge_mesh="aniso") for p in args.production])
+    prod = prod.sort_values(["F_N", "design"], ascending=[False, True]).drop_duplicates("design").reset_index(drop=True)
+    lin_order, ref_order = list(lin["design"]), list(ref["design"])
+    print(f"at {args.load:g} kPa: {len(lin)} screened, {len(ref)} in the reference, {len(prod)} at production")
+
+    both = lin.merge(ref, on=["design", *DESIGN_COLUMNS], suffixes=("_lin", "_ref"))
+    rho = spearmanr(both["F_N_lin"], both["F_N_ref"]).statistic
+    print(f"screening against the reference over {len(both)} designs: Spearman rho {rho:.3f}")
+    for n in (top, 2 * top, 24):
+        m = depth(lin_order, ref_order[:n])
+        print(f"  the reference's best {n} lie within the screening's top {m}")
+    gain = both.assign(gain=both["F_N_ref"] / both["F_N_lin"])
+    by_w = gain[gain["F_N_lin"] > 0].groupby("W")["gain"].median()
+    print("  median F gain (reference / screening) by W: " + ", ".join(f"W {w:g}: {g:.2f}" for w, g in by_w.items()))
+
+    pr = prod.merge(ref, on=["design", *DESIGN_COLUMNS], suffixes=("_prod", "_ref"))
+    ratio = pr["F_N_prod"] / pr["F_N_ref"]
+    rho2 = spearmanr(pr["F_N_prod"], pr["F_N_ref"]).statistic if len(pr) > 2 else float("nan")
+    print(
+        f"reference against production over {len(pr)} designs: Spearman rho {rho2:.3f}, "
+        f"F_prod / F_ref {ratio.min():.4f} to {ratio.max():.4f} (median {ratio.median():.4f})"
+    )
+    true_top = list(prod["design"][:top])
+    k = depth(ref_order, true_top)
+    print(
+        f"  production top {top}: "
+        + ", ".join(f"{d} {f:.4f} N" for d, f in zip(prod["design"][:top], prod["F_N"][:top], strict=True))
+    )
+    print(f"  their reference ranks: {[ref_order.index(d) + 1 for d in true_top]}; K needed = {k}")
+    # a design the production run did not solve ranks below every solved one in the reference
+    # (the production file holds the reference's best); its production F is at most the
+    # reference's F times the largest ratio seen
+    solved = set(prod["design"])
+    unsolved = ref[~ref["design"].isin(solved)]
+    if len(unsolved) and len(prod) >= top:
+        bound = float(unsolved["F_N"].iloc[0] * ratio.max())
+        tenth = float(prod["F_N"].iloc[top - 1])
+        holds = bound < tenth
+        first = unsolved.iloc[0]
+        print(
+            f"  the best unsolved design ({first['design']}, reference rank {int(first['rank'])}, "
+            f"F_ref {unsolved['F_N'].iloc[0]:.4f} N) can reach at most {bound:.4f} N at production "
+            f"(largest ratio seen): {'below' if holds else 'NOT below'} the {top}th, {tenth:.4f} N"
+        )
+    print(f"which (M, K) would return the production top {top}:")
+    prod_f = dict(zip(prod["design"], prod["F_N"], strict=True))
+    for m in (50, 75, 100, 125, 150, 200):
+        shortlisted = [d for d in ref_order if d in set(lin_order[:m])]
+        row = []
+        for kk in (10, 12, 15, 20):
+            chosen = shortlisted[:kk]
+            if any(d not in prod_f for d in chosen):
+                row.append(f"K {kk}: ?")
+                continue
+            got = sorted(chosen, key=lambda d: -prod_f[d])[:top]
+            row.append(f"K {kk}: {'yes' if set(got) == set(true_top) else f'{len(set(got) & set(true_top))}/{top}'}")
+        print(f"  M {m}: " + ", ".join(row))
+    if args.study is not None:
+        st = ranked(args.study, args.load, fidelity="hyperelastic", edge_mesh="aniso")
+        got = list(st["design"][:top])
+        print(
+            f"the study in {args.study.name}: {len(st)} designs at production; its top {top} "
+            f"{'is' if got == true_top else 'is NOT'} the true top {top} in order "
+            f"({len(set(got) & set(true_top))}/{top} in common)"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
