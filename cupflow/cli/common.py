@@ -11,8 +11,10 @@ import click
 
 from cupflow.errors import CupflowError, DesignError, SolveError
 from cupflow.model import geometry
-from cupflow.model.design import PRESETS, Design, preset
+from cupflow.model.design import DEFAULT_SLAB_EXTENT, PRESETS, Design, Substrate, preset
+from cupflow.model.fidelity import EDGE_MESHES, ELEMENTS, FIDELITIES, Fidelity, resolve_fidelity
 from cupflow.model.loads import check_loads
+from cupflow.model.solvers import SOLVERS
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -108,3 +110,133 @@ def parse_extent(text: str) -> float | None:
         return float(text)
     except ValueError:
         raise DesignError(f"--slab-extent {text!r} is neither a number of mm nor 'full'.") from None
+
+
+#: The options that choose a fidelity and its mesh (``solve``, ``envelope``): the one place
+#: a user's sizes, solver and element become a Fidelity is :func:`fidelity_from_options`.
+_FIDELITY_OPTIONS = [
+    click.option(
+        "--fidelity",
+        type=click.Choice(FIDELITIES),
+        default="hyperelastic",
+        show_default=True,
+        help="hyperelastic: the large-deformation answer (Yeoh, Newton); linear: the small-strain estimate the "
+        "screening ranks with, seconds instead of minutes.",
+    ),
+    click.option(
+        "--mesh-size",
+        type=float,
+        default=None,
+        help="Element size in mm (default: the production sizes; alone, a uniform mesh of this size).",
+    ),
+    click.option("--channel-size", type=float, default=None, help="Element size on the channel walls in mm."),
+    click.option(
+        "--edge-size",
+        type=float,
+        default=None,
+        help="Element size in mm along the singular edges: the chamber's rim, the base ring's "
+        "and the channel's edges (default: the production size).",
+    ),
+    click.option(
+        "--edge-mesh",
+        type=click.Choice(EDGE_MESHES),
+        default=None,
+        help="iso: the edge size along and across the edges (gmsh); aniso: the edge size across them only, "
+        "growing with the distance, the channel size along them (mmg3d; rigid substrate) "
+        "[default: aniso at the hyperelastic production sizes on the rigid substrate, else iso].",
+    ),
+    click.option(
+        "--rim-size",
+        type=float,
+        default=None,
+        help="With --edge-mesh aniso: the size across the chamber's rim in mm (default: the edge size). "
+        "0.25 lets a design whose rim folds at high loads (design1 at 16 kPa) solve.",
+    ),
+    click.option(
+        "--rim-fallback",
+        type=float,
+        default=None,
+        help="Hyperelastic with --edge-mesh aniso: solve the loads a first run cannot reach (an element "
+        "inverts or Newton diverges: the rim folds) again with the rim this many mm across.",
+    ),
+    click.option(
+        "--element",
+        type=click.Choice(ELEMENTS),
+        default="p2p1",
+        show_default=True,
+        help="p2p1: Taylor-Hood mixed displacement-pressure; p2: plain P2 displacement.",
+    ),
+    click.option(
+        "--solver",
+        type=click.Choice(SOLVERS),
+        default=None,
+        help="Sparse direct solver [default: mumps-single-ooc at the production mesh; on a mesh you size, "
+        "mumps for linear, mumps-single for hyperelastic].",
+    ),
+]
+
+#: The options that choose the substrate and its slab.
+_SUBSTRATE_OPTIONS = [
+    click.option(
+        "--substrate",
+        type=click.Choice(["rigid", "soft"]),
+        default="rigid",
+        show_default=True,
+        help="What the cup's base is bonded to: a rigid plane, or a soft Ecoflex slab (the --slab-* options).",
+    ),
+    click.option(
+        "--slab-size", type=float, default=120.0, show_default=True, help="Soft slab's side in mm (a square slab)."
+    ),
+    click.option("--slab-thickness", type=float, default=5.0, show_default=True, help="Soft slab's thickness in mm."),
+    click.option(
+        "--slab-stiffness",
+        type=float,
+        default=1.0,
+        show_default=True,
+        help="Soft slab's modulus over the body's (Ecoflex 00-30 = 1).",
+    ),
+    click.option(
+        "--slab-extent",
+        default=str(DEFAULT_SLAB_EXTENT),
+        show_default=True,
+        metavar="MM|full",
+        help="Model the slab this far beyond the body's outline, or the full slab.",
+    ),
+]
+
+
+def fidelity_options(func: F) -> F:
+    """--fidelity, the mesh sizes, --element and --solver."""
+    for option in reversed(_FIDELITY_OPTIONS):
+        func = option(func)
+    return func
+
+
+def substrate_options(func: F) -> F:
+    """--substrate and the --slab-* options."""
+    for option in reversed(_SUBSTRATE_OPTIONS):
+        func = option(func)
+    return func
+
+
+def substrate_from_options(options: dict[str, Any]) -> Substrate:
+    """The Substrate of :func:`substrate_options`' values (popped from ``options``)."""
+    kind = options.pop("substrate")
+    size, thickness = options.pop("slab_size"), options.pop("slab_thickness")
+    stiffness, extent = options.pop("slab_stiffness"), options.pop("slab_extent")
+    if kind != "soft":
+        return Substrate(kind=kind)
+    return Substrate(
+        kind="soft",
+        slab_size=size,
+        slab_thickness=thickness,
+        stiffness_factor=stiffness,
+        extent=parse_extent(extent),
+    )
+
+
+def fidelity_from_options(options: dict[str, Any], substrate: Substrate) -> Fidelity:
+    """The Fidelity of :func:`fidelity_options`' values (popped from ``options``) on ``substrate``."""
+    keys = ("mesh_size", "channel_size", "edge_size", "edge_mesh", "rim_size", "rim_fallback", "solver")
+    given = {k: options.pop(k) for k in keys}
+    return resolve_fidelity(options.pop("fidelity"), element=options.pop("element"), substrate=substrate.kind, **given)

@@ -1,0 +1,1 @@
+"""What a cup resists beyond the attachment solve: the ballooning envelope."""
