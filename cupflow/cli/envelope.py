@@ -114,7 +114,7 @@ def envelope_command(  # type: ignore[no-untyped-def]
     else:
         _echo(design.label(), fid.describe(), sub.kind, env)
     if plot_path is not None:
-        title = f"{design.label()}, {sub.kind} substrate: {fid.describe()}"
+        title = f"{design.label()} on the {sub.kind} substrate: the ballooning envelope\n{fid.describe()}"
         out = plot_envelope(env, title, plot_path, measured=points, dpi=dpi)
         if not as_json:
             click.echo(f"figure: {out}")
