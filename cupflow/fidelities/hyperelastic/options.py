@@ -146,8 +146,16 @@ GAS_MODES = ("boyle", "load", "none")
 ASSEMBLIES = ("compiled", "interpreted")
 
 
-#: The solver counts of a job (its timings) that each of its results carries in ``extras``
-SOLVER_COUNTS = ("tangents", "factorisations", "precon_solves", "broyden_steps", "solver_fallbacks")
+#: The solver counts and times of a job (its timings) that each of its results carries in ``extras``
+SOLVER_COUNTS = (
+    "tangents",
+    "factorisations",
+    "precon_solves",
+    "broyden_steps",
+    "solver_fallbacks",
+    "factorise_s",
+    "precon_s",
+)
 
 
 #: GMRES tolerances per Newton iteration (NewtonOptions.krylov_forcing)

@@ -201,6 +201,9 @@ def _timings(rec: RunRecord, run: Run, t0: float) -> dict[str, float]:
         # Newton-Krylov only: factorisations (tangents counts the assemblies) and preconditioner solves
         "factorisations": rec.timing.get("factorisations", rec.timing.get("tangents", math.nan)),
         "precon_solves": rec.timing.get("precon_solves", 0.0),
+        # of factor_s: the factorisations alone, and the preconditioner solves (Newton-Krylov)
+        "factorise_s": rec.timing.get("factorise_s", math.nan),
+        "precon_s": rec.timing.get("precon_s", math.nan),
         # single-precision solves refactorised in double (the plugin-kept tangent only)
         "solver_fallbacks": rec.timing.get("solver_fallbacks", 0.0),
         "freefem_s": run.seconds,
