@@ -149,6 +149,8 @@ class Selection:
     cases: pd.DataFrame
     group: Group
     others: tuple[Group, ...] = field(default_factory=tuple)
+    scenario: str = "attachment"
+    other_scenarios: dict[str, int] = field(default_factory=dict)  # cases of the scenarios left out
 
     @property
     def substrate(self) -> str:
@@ -175,8 +177,15 @@ class Selection:
 
     @property
     def note(self) -> str | None:
-        """One line naming the groups left out, or None when there were none."""
-        return left_out_note(self.others, self.group)
+        """One line naming the groups and scenarios left out, or None when there were none."""
+        notes = [left_out_note(self.others, self.group)]
+        notes += [
+            f"also in the file: {n} {name} case(s), left out"
+            + ("; `cupflow rank FILE --margin F` ranks the envelopes" if name == "envelope" else "")
+            for name, n in self.other_scenarios.items()
+        ]
+        text = "; ".join(n for n in notes if n)
+        return text or None
 
     def at_load(self, load: float | None = None) -> tuple[pd.DataFrame, float]:
         """The ok cases at one load (default: the largest stored), and that load."""
@@ -250,8 +259,12 @@ def choose(
     fidelity: str | None = None,
     mesh: str | None = None,
     ok_only: bool = True,
+    scenario: str = "attachment",
 ) -> Selection:
-    """The cases of one substrate, fidelity and mesh of ``df``.
+    """The cases of one scenario, substrate, fidelity and mesh of ``df``.
+
+    Only the cases of ``scenario`` take part (the attachment solves by default; an
+    envelope's points are never ranked as attachment forces).
 
     Each left out (None) is the most accurate present among the groups with ok cases
     (all groups with ``ok_only=False`` when none has one): the rigid substrate over the
@@ -259,6 +272,17 @@ def choose(
     fidelity's production mesh, else the finest (:meth:`Group.accuracy`).
     ``mesh`` is a label as :func:`row_mesh_label` prints it, or sizes in mm.
     """
+    counts = df["scenario"].value_counts().to_dict() if "scenario" in df and len(df) else {}
+    if counts and scenario not in counts:
+        hint = " (`cupflow rank FILE --margin F` ranks envelopes)" if "envelope" in counts else ""
+        raise SpecError(
+            f"the results hold no {scenario} cases; they hold {', '.join(f'{n} {k}' for k, n in counts.items())}"
+            + hint
+            + "."
+        )
+    if counts:
+        df = df[df["scenario"] == scenario]
+    elsewhere = {str(k): int(n) for k, n in counts.items() if k != scenario}
     every = groups(df)
     candidates = [g for g in every if g.n_ok] or ([] if ok_only else every)
     if not candidates:
@@ -284,4 +308,4 @@ def choose(
     labels = mesh_labels(df)
     mask = (df["substrate"] == chosen.substrate) & (df["fidelity"] == chosen.fidelity) & (labels == chosen.mesh)
     others = tuple(g for g in every if g != chosen)
-    return Selection(df[mask], chosen, others)
+    return Selection(df[mask], chosen, others, scenario, elsewhere)

@@ -250,3 +250,65 @@ def paired_substrates(
     out = out.sort_values("F_rigid_N", ascending=False, kind="mergesort").reset_index(drop=True)
     others = tuple(g for g in every if g not in (rigid.group, soft.group))
     return Pairing(out, float(load), rigid, soft, others)
+
+
+#: Columns of a ranking by the force at a margin below each design's p_crit.
+MARGIN_COLUMNS = (
+    "rank",
+    "design",
+    *DESIGN_COLUMNS,
+    "substrate",
+    "fidelity",
+    "mesh",
+    "p_crit_kPa",
+    "p_crit_fraction",
+    "load_kPa",
+    "F_N",
+    "limit_kPa",
+)
+
+
+def rank_at_margin(sel: Selection, margin: float, top: int | None = None) -> pd.DataFrame:
+    """Designs of an envelope selection ranked by F at ``margin`` times their own p_crit.
+
+    Each design's F there is interpolated linearly between its walk's converged loads
+    (from F = 0 at rest).  Designs without a p_crit (the slope never reached the factor)
+    are left out and counted in ``attrs["no_p_crit"]``.
+    """
+    if sel.scenario != "envelope":
+        raise SpecError("a ranking at a margin below p_crit needs envelope cases (sweep --scenario envelope).")
+    if not (isinstance(margin, int | float) and 0 < margin <= 1):
+        raise SpecError(f"--margin {margin}: give the fraction of p_crit to rank at, above 0 and at most 1.")
+    ok = sel.ok
+    rows, missing = [], 0
+    for _, walk in ok.groupby("design", sort=False):
+        walk = walk.sort_values("p_in_kPa")
+        crit = walk["p_crit_kPa"].dropna()
+        if crit.empty:
+            missing += 1
+            continue
+        p = float(margin * crit.iloc[0])
+        loads = np.concatenate([[0.0], walk["p_in_kPa"].to_numpy(float)])
+        forces = np.concatenate([[0.0], walk["F_N"].to_numpy(float)])
+        first = walk.iloc[0]
+        rows.append(
+            {
+                "design": first["design"],
+                **{c: float(first[c]) for c in DESIGN_COLUMNS},
+                "substrate": sel.substrate,
+                "fidelity": sel.fidelity,
+                "mesh": sel.mesh,
+                "p_crit_kPa": float(crit.iloc[0]),
+                "p_crit_fraction": float(margin),
+                "load_kPa": p,
+                "F_N": float(np.interp(p, loads, forces)),
+                "limit_kPa": float(first["limit_kPa"]),
+            }
+        )
+    table = pd.DataFrame(rows, columns=[c for c in MARGIN_COLUMNS if c != "rank"])
+    table = table.sort_values(["F_N", "design"], ascending=[False, True], kind="mergesort").reset_index(drop=True)
+    table.insert(0, "rank", np.arange(1, len(table) + 1))
+    if top is not None:
+        table = table.head(top)
+    table.attrs["no_p_crit"] = missing
+    return table

@@ -95,26 +95,42 @@ def _table(rows: list[dict], columns: list[str]) -> str:
 @_LOAD
 @selection_options
 @click.option("--top", type=click.IntRange(min=1), default=10, show_default=True, help="How many designs to list.")
+@click.option(
+    "--margin",
+    type=float,
+    default=None,
+    metavar="FRACTION",
+    help="Rank the envelope cases (sweep --scenario envelope) by F at this fraction of each design's own "
+    "p_crit (0.8: a 20 % margin below it), instead of the attachment cases by F at --load.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON list of rows, best first (no header).")
 @friendly
 @library_messages
-def rank(results, load, substrate, fidelity, mesh, top, as_json) -> None:  # type: ignore[no-untyped-def]
+def rank(results, load, substrate, fidelity, mesh, top, margin, as_json) -> None:  # type: ignore[no-untyped-def]
     """Rank the designs in RESULTS by attachment force F at one load.
 
     One substrate, fidelity and mesh at a time: by default the most accurate
     present (a note on standard error names the others; choose with
-    --substrate, --fidelity, --mesh).
+    --substrate, --fidelity, --mesh).  With --margin, the designs' envelopes
+    are ranked by F at that fraction of their own p_crit: the force a design
+    gives with a margin below the load where its channel starts to balloon.
 
     \b
     Example:
         cupflow rank paper.h5 --load 16 --top 10
         cupflow rank paper.h5 --fidelity linear --mesh '4 / 1.5 mm' --json
+        cupflow rank envelopes.h5 --margin 0.8
     """
     from cupflow.analysis.groups import choose
     from cupflow.analysis.rank import F_SIGN, header, rank_json
     from cupflow.analysis.rank import rank as rank_designs
     from cupflow.store.results import read_results
 
+    if margin is not None:
+        if load is not None:
+            raise click.UsageError("--margin ranks at each design's own load below its p_crit: drop --load.")
+        _rank_at_margin(results, margin, substrate, fidelity, mesh, top, as_json)
+        return
     sel = choose(read_results(results), substrate=substrate, fidelity=fidelity, mesh=mesh)
     note(sel)
     at, load_v = sel.at_load(load)
@@ -129,6 +145,28 @@ def rank(results, load, substrate, fidelity, mesh, top, as_json) -> None:  # typ
     click.echo(
         _table(rows, ["rank", "design", "R", "W", "H1", "H2", "H3", "H4", "p_in_kPa", "F_N", "dP_kPa", "dV_mm3"])
     )
+
+
+def _rank_at_margin(results, margin, substrate, fidelity, mesh, top, as_json) -> None:  # type: ignore[no-untyped-def]
+    from cupflow.analysis.groups import choose
+    from cupflow.analysis.rank import F_SIGN, rank_at_margin, rank_json
+    from cupflow.store.results import read_results
+
+    sel = choose(read_results(results), substrate=substrate, fidelity=fidelity, mesh=mesh, scenario="envelope")
+    note(sel)
+    table = rank_at_margin(sel, margin, top=top)
+    rows = rank_json(table)
+    if as_json:
+        click.echo(json.dumps(rows, indent=2))
+        return
+    n = sel.ok["design"].nunique()
+    click.echo(
+        f"top {len(rows)} of {n} envelopes by F at {margin:g} x their own p_crit: {sel.describe()}"
+        + (f" ({table.attrs['no_p_crit']} without a p_crit left out)" if table.attrs["no_p_crit"] else "")
+    )
+    click.echo(F_SIGN)
+    click.echo("")
+    click.echo(_table(rows, ["rank", "design", "p_crit_kPa", "load_kPa", "F_N", "limit_kPa"]))
 
 
 @main.command()

@@ -14,6 +14,8 @@ from cupflow.cli.common import EXIT_FAILED_CASES, friendly
 from cupflow.errors import DesignError
 from cupflow.model.design import Study, load_study
 from cupflow.model.fidelity import FIDELITIES, SCREENING, Fidelity, parse_sizes
+from cupflow.model.ids import SCENARIOS
+from cupflow.scenarios.envelope import DEFAULT_MAX_LOAD_KPA, DEFAULT_STEP_KPA
 from cupflow.store.hdf5 import is_foreign
 from cupflow.store.journal import journal_path
 from cupflow.study.dispatch import SweepSummary, run_sweep
@@ -137,6 +139,26 @@ def _fid_text(f: Fidelity) -> str:
     metavar="MESH[:CHANNEL[:EDGE]]",
     help="With --refine-top: stage 2's mesh sizes in mm (default: the hyperelastic production mesh).",
 )
+@click.option(
+    "--scenario",
+    type=click.Choice(SCENARIOS),
+    default="attachment",
+    show_default=True,
+    help="attachment: F at the spec's loads; envelope: each design walked from rest to ballooning "
+    "(--max-load, --step) at the hyperelastic fidelity, its p_crit and limit point stored with each row.",
+)
+@click.option(
+    "--max-load",
+    type=float,
+    default=None,
+    help=f"With --scenario envelope: walk up to this many kPa [default: {DEFAULT_MAX_LOAD_KPA:g}].",
+)
+@click.option(
+    "--step",
+    type=float,
+    default=None,
+    help=f"With --scenario envelope: the walk's load step in kPa [default: {DEFAULT_STEP_KPA:g}].",
+)
 @click.option("--dry-run", is_flag=True, help="Print the plan and a time estimate; solve nothing.")
 @click.option(
     "--calibrate/--no-calibrate",
@@ -188,6 +210,9 @@ def sweep(  # type: ignore[no-untyped-def]
     agreement_sample,
     shortlist,
     refine_sizes,
+    scenario,
+    max_load,
+    step,
     dry_run,
     calibrate,
     timeout,
@@ -225,7 +250,11 @@ def sweep(  # type: ignore[no-untyped-def]
         cupflow sweep workflows/paper.toml -o paper.h5 --scheduler tcp://head:8786
         cupflow sweep workflows/paper.toml -o paper.h5 --refine-top 20 --agreement-sample 20
     """
-    designers = refine_top is None and fidelity is None and shortlist is None
+    designers = refine_top is None and fidelity is None and shortlist is None and scenario == "attachment"
+    if scenario != "attachment" and (refine_top is not None or shortlist is not None):
+        raise click.UsageError(
+            f"--scenario {scenario} runs one fidelity for every design: drop --refine-top/--shortlist."
+        )
     _check_combinations(
         limit=limit,
         sample=sample,
@@ -253,6 +282,8 @@ def sweep(  # type: ignore[no-untyped-def]
         "best_of": best_of,
         "best": 5 if best is None else best,
     }
+    if scenario != "attachment" or max_load is not None or step is not None:
+        plan_options.update(scenario=scenario, max_load=max_load, step=step)
     workers = workers or default_workers()
     if refine_top is not None:
         _staged(

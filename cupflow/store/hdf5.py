@@ -107,10 +107,10 @@ def check_schema(f: h5py.File, path: Path) -> None:
             f"expected {SCHEMA_NAME!r}); give a results file written by `cupflow sweep`."
         )
     version = int(f.attrs.get("schema_version", -1))
-    if version != SCHEMA_VERSION:
+    if not 1 <= version <= SCHEMA_VERSION:
         raise StoreError(
-            f"{path} uses results schema version {version}; this cupflow ({__version__}) reads version "
-            f"{SCHEMA_VERSION} only. Use a matching cupflow or re-run the sweep into a new file."
+            f"{path} uses results schema version {version}; this cupflow ({__version__}) reads versions "
+            f"1 to {SCHEMA_VERSION}. Use a matching cupflow or re-run the sweep into a new file."
         )
 
 
@@ -132,6 +132,7 @@ def h5_append(path: Path, records: Sequence[Mapping[str, Any]], metadata: Mappin
             ds = g[name]
             ds.resize((n + m,))
             ds[n : n + m] = column_values(name, records)
+        f.attrs["schema_version"] = SCHEMA_VERSION  # its missing columns were added above
         f.attrs["n_cases"] = n + m  # last: a write cut short leaves the old count
         f.flush()
 

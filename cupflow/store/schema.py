@@ -23,7 +23,12 @@ from cupflow.version import MODEL_VERSION, __version__
 SCHEMA_NAME = "cupflow-results"
 
 
-SCHEMA_VERSION = 1
+#: 2: the ``scenario`` column and an envelope's ``p_crit_kPa`` and ``limit_kPa``; a version-1 file
+#: reads as attachment cases, and an append to it adds the columns and raises its version.
+SCHEMA_VERSION = 2
+
+#: The status of an envelope's load past its limit point: not a failure, the end of its curve.
+BEYOND_LIMIT = "beyond_limit"
 
 
 # (name, kind, unit).  kind: "str" (variable-length UTF-8), "f8" (NaN = missing),
@@ -40,6 +45,7 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("slab_thickness", "f8", "mm"),
     ("stiffness_factor", "f8", ""),
     ("p_in_kPa", "f8", "kPa"),
+    ("scenario", "str", ""),
     ("fidelity", "str", ""),
     ("mesh_size", "f8", "mm"),
     ("channel_size", "f8", "mm"),
@@ -55,6 +61,8 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("dP_kPa", "f8", "kPa"),
     ("F_N", "f8", "N"),
     ("V0_mm3", "f8", "mm^3"),
+    ("p_crit_kPa", "f8", "kPa"),
+    ("limit_kPa", "f8", "kPa"),
     ("iterations", "i8", ""),
     ("load_steps", "i8", ""),
     ("residual", "f8", ""),
@@ -112,7 +120,10 @@ COLUMN_DESCRIPTIONS: dict[str, str] = {
     "rim_fallback": "aniso, hyperelastic: rim size of the retry for loads the first mesh missed (NaN: none)",
     "element": "finite element: p2p1 (Taylor-Hood) or p2",
     "solver": "sparse direct solver",
-    "status": "ok or failed",
+    "scenario": "attachment (the suction force at the load) or envelope (a point of the design's walk to ballooning)",
+    "p_crit_kPa": "envelope: the design's p_crit, where dF/dp reaches k times its small-load value (NaN otherwise)",
+    "limit_kPa": "envelope: the last converged load before the design's limit point (NaN: none reached)",
+    "status": "ok, failed, or beyond_limit (an envelope's load past its limit point)",
     "reason": "why the case failed (empty when ok)",
     "dV_mm3": "chamber volume change",
     "dP_kPa": "chamber gauge pressure (negative: suction)",
@@ -190,13 +201,14 @@ def case_record(
     wall_s: float | None = None,
     loads_in_job: int = 1,
     host: str | None = None,
+    scenario: str = "attachment",
 ) -> dict[str, Any]:
     """One row of the results file, as a plain dict (``None`` = missing).
 
     Without ``result`` the case is recorded as failed with ``reason``.
     """
     rec: dict[str, Any] = {
-        "case_id": case_id(design, substrate, load_kPa, fidelity),
+        "case_id": case_id(design, substrate, load_kPa, fidelity, scenario),
         "design": design.label(),
         **design.params(),
         "substrate": substrate.kind,
@@ -204,6 +216,7 @@ def case_record(
         "slab_thickness": substrate.slab_thickness if substrate.kind != "rigid" else None,
         "stiffness_factor": substrate.stiffness_factor if substrate.kind != "rigid" else None,
         "p_in_kPa": float(load_kPa),
+        "scenario": scenario,
         "fidelity": fidelity.name,
         "mesh_size": fidelity.mesh_size,
         "channel_size": fidelity.channel_size,
@@ -257,11 +270,16 @@ def case_record(
     return rec
 
 
+#: What a string column holds where a record has no value (a row written before the column).
+COLUMN_DEFAULTS = {"scenario": "attachment"}
+
+
 def column_values(name: str, records: Sequence[Mapping[str, Any]]) -> np.ndarray:
     kind = COLUMN_KINDS[name]
     raw = [r.get(name) for r in records]
     if kind == "str":
-        return np.array(["" if v is None else str(v) for v in raw], dtype=object)
+        default = COLUMN_DEFAULTS.get(name, "")
+        return np.array([default if v is None else str(v) for v in raw], dtype=object)
     if kind == "i8":
         out = []
         for v in raw:

@@ -30,6 +30,7 @@ from typing import Any
 
 from cupflow.errors import CupflowError, SpecError
 from cupflow.store.results import ResultsStore, read_results
+from cupflow.store.schema import BEYOND_LIMIT
 from cupflow.study.executors import Broken, default_workers, ignore_sigpipe, make_runner
 from cupflow.study.jobs import Job, JobOutcome, Solver, guard_seconds, job_records
 from cupflow.study.plan import Plan
@@ -242,7 +243,7 @@ class _Dispatch:
         if self.on_records is not None:
             self.on_records(recs)
         for r in recs:
-            if r["status"] == "ok":
+            if r["status"] in ("ok", BEYOND_LIMIT):  # an envelope's loads past its limit point end its curve
                 self.done += 1
             else:
                 self.failed += 1

@@ -21,7 +21,7 @@ from cupflow.model.fidelity import Fidelity
 from cupflow.model.ids import case_id
 from cupflow.model.result import LoadResult, SolveReport
 from cupflow.solve import solve as default_solver
-from cupflow.store.schema import case_record
+from cupflow.store.schema import BEYOND_LIMIT, case_record
 
 #: What a worker calls for a job: :func:`cupflow.solve.solve`'s signature, a SolveReport back.
 Solver = Callable[..., SolveReport]
@@ -47,9 +47,10 @@ class Job:
     substrate: Substrate
     fidelity: Fidelity
     timeout: float | None = None
+    scenario: str = "attachment"  # or "envelope": the loads are the design's whole walk
 
     def case_ids(self) -> list[str]:
-        return [case_id(self.design, self.substrate, p, self.fidelity) for p in self.loads]
+        return [case_id(self.design, self.substrate, p, self.fidelity, self.scenario) for p in self.loads]
 
 
 @dataclass
@@ -100,6 +101,7 @@ def job_records(job: Job, outcome: JobOutcome | None, reason: str = "") -> list[
                 wall_s=outcome.wall_s if outcome else None,
                 loads_in_job=n,
                 host=outcome.host if outcome else "",
+                scenario=job.scenario,
             )
             for p in job.loads
         ]
@@ -143,6 +145,7 @@ def job_records(job: Job, outcome: JobOutcome | None, reason: str = "") -> list[
                 wall_s=outcome.wall_s,
                 loads_in_job=n,
                 host=outcome.host,
+                scenario=job.scenario,
             )
         else:
             rec = case_record(
@@ -155,11 +158,28 @@ def job_records(job: Job, outcome: JobOutcome | None, reason: str = "") -> list[
                 wall_s=outcome.wall_s,
                 loads_in_job=n,
                 host=outcome.host,
+                scenario=job.scenario,
             )
             if res.status != "ok" and not rec["reason"]:
                 rec["reason"] = "solver reported failure without a reason"
         out.append(rec)
+    if job.scenario == "envelope" and all(isinstance(r, LoadResult) for r in rep.results):
+        _envelope_columns(out, rep.results)
     return out
+
+
+def _envelope_columns(records: list[dict[str, Any]], results: list[LoadResult]) -> None:
+    """An envelope job's records get the design's p_crit and limit point; its loads past the
+    limit point are ``beyond_limit`` (the end of the curve, not a failure)."""
+    from cupflow.scenarios.envelope import p_crit
+
+    env = p_crit(results)
+    stop = env.stopped_kPa if env.stopped_at_limit_point else None
+    for rec in records:
+        rec["p_crit_kPa"] = env.p_crit_kPa
+        rec["limit_kPa"] = env.limit_kPa
+        if stop is not None and rec["status"] == "failed" and rec["p_in_kPa"] >= stop:
+            rec["status"] = BEYOND_LIMIT
 
 
 def guard_seconds(job: Job) -> float | None:

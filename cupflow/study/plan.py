@@ -12,7 +12,7 @@ from typing import Any
 from cupflow.errors import CupflowError, SpecError
 from cupflow.model.design import Design, Study, Substrate
 from cupflow.model.fidelity import Fidelity, resolve_fidelity
-from cupflow.model.ids import case_id
+from cupflow.model.ids import SCENARIOS, case_id
 from cupflow.store.results import ResultsStore, read_results
 from cupflow.study.jobs import Job
 
@@ -28,6 +28,7 @@ class Plan:
     case_ids: list[str]  # every selected case, done or not
     skipped: int  # cases already stored (ok, or failed without retry_failed)
     retried: int  # failed cases being run again
+    scenario: str = "attachment"
 
     @property
     def n_cases(self) -> int:
@@ -103,13 +104,19 @@ def make_plan(
     substrate: str | Substrate | None = None,
     best_of: str | Path | None = None,
     best: int = 5,
+    scenario: str = "attachment",
+    max_load: float | None = None,
+    step: float | None = None,
 ) -> Plan:
     """Select the designs and list the jobs still to run against the results file at ``path``.
 
     ``fidelity``, ``mesh_size`` and ``substrate`` (a kind or a Substrate) override the study's.
     ``best_of`` (an earlier results file) keeps only the study's designs among
     the ``best`` ranked by F at that file's largest load (e.g. to solve the
-    top designs of a rigid sweep on the soft substrate).
+    top designs of a rigid sweep on the soft substrate).  ``scenario="envelope"``
+    walks each design from rest to ``max_load`` in steps of ``step`` kPa
+    (:func:`cupflow.scenarios.envelope.walk_loads`) instead of the study's loads,
+    at the hyperelastic fidelity.
     """
     if limit is not None and sample is not None:
         raise SpecError("give either a limit or a sample size, not both.")
@@ -118,6 +125,20 @@ def make_plan(
     if timeout is not None and not (timeout > 0):
         raise SpecError(f"--timeout {timeout}: give a positive number of seconds.")
     fid = study_fidelity(study, fidelity, mesh_size)
+    if scenario not in SCENARIOS:
+        raise SpecError(f"--scenario {scenario!r} is unknown; pick one of {', '.join(SCENARIOS)}.")
+    if scenario == "envelope":
+        from cupflow.scenarios.envelope import DEFAULT_MAX_LOAD_KPA, DEFAULT_STEP_KPA, walk_loads
+
+        if fid.name != "hyperelastic":
+            raise SpecError(
+                f"--scenario envelope needs the hyperelastic fidelity (given {fid.name}): the linear F grows "
+                "linearly with the load by construction, so it has no p_crit."
+            )
+        walk = walk_loads(DEFAULT_MAX_LOAD_KPA if max_load is None else max_load, step or DEFAULT_STEP_KPA)
+        study = replace(study, loads=tuple(walk))
+    elif max_load is not None or step is not None:
+        raise SpecError("--max-load and --step set an envelope's walk: give them with --scenario envelope.")
     if substrate is not None:
         sub = substrate if isinstance(substrate, Substrate) else Substrate(kind=substrate)
         study = replace(study, substrate=sub)
@@ -129,7 +150,7 @@ def make_plan(
         designs = designs[:limit]
     elif sample is not None:
         designs = stratified_sample(designs, sample, seed)
-    return plan_for(study, designs, fid, stored_status(path), retry_failed, timeout)
+    return plan_for(study, designs, fid, stored_status(path), retry_failed, timeout, scenario)
 
 
 def plan_for(
@@ -139,27 +160,34 @@ def plan_for(
     stored: dict[str, str],
     retry_failed: bool,
     timeout: float | None,
+    scenario: str = "attachment",
 ) -> Plan:
-    """The plan of ``designs`` at the study's loads and ``fid``, against the stored statuses."""
+    """The plan of ``designs`` at the study's loads and ``fid``, against the stored statuses.
+
+    An envelope's job is the design's whole walk whenever any of its loads is to run: its
+    p_crit is measured on the whole curve."""
     jobs: list[Job] = []
     ids: list[str] = []
     skipped = retried = 0
     for d in designs:
         pending = []
         for p in study.loads:
-            cid = case_id(d, study.substrate, p, fid)
+            cid = case_id(d, study.substrate, p, fid, scenario)
             ids.append(cid)
             status = stored.get(cid)
             if status is None:
                 pending.append(p)
-            elif status != "ok" and retry_failed:
+            elif status == "failed" and retry_failed:
                 pending.append(p)
                 retried += 1
             else:
                 skipped += 1
+        if pending and scenario == "envelope" and len(pending) < len(study.loads):
+            skipped -= len(study.loads) - len(pending)
+            pending = list(study.loads)
         if pending:
-            jobs.append(Job(d, tuple(pending), study.substrate, fid, timeout))
-    return Plan(study, fid, designs, jobs, ids, skipped, retried)
+            jobs.append(Job(d, tuple(pending), study.substrate, fid, timeout, scenario))
+    return Plan(study, fid, designs, jobs, ids, skipped, retried, scenario)
 
 
 def best_designs(results: str | Path, designs: list[Design], k: int) -> list[Design]:

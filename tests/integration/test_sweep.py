@@ -260,6 +260,25 @@ def gain_solve(design, loads, fidelity=None, **kwargs):
     return replace(out, results=[scaled(r) for r in out.results])
 
 
+def balloon_solve(design, loads, fidelity=None, **kwargs):
+    """A fake walk to ballooning: F = a p / (1 - p / p_lim) with a = 0.01 (1 + R) N/kPa and
+    p_lim = 8 + 2 H1 kPa; the first load past p_lim fails at the limit point, the others are not
+    reached.  p_crit (k = 2) is p_lim (1 - 1 / sqrt 2) in closed form."""
+    a, p_lim = 0.01 * (1.0 + design.R), 8.0 + 2.0 * design.H1
+    res, stopped = [], False
+    for p in loads:
+        if p >= p_lim or stopped:
+            code = "not_reached" if stopped else "limit_point"
+            extras = {"reason_code": code, **({} if stopped else {"last_converged_p_in_kPa": p_lim - 0.01})}
+            res.append(LoadResult(p, "failed", V0_mm3=design.V0, reason=code, extras=extras))
+            stopped = True
+            continue
+        F = a * p / (1.0 - p / p_lim)
+        dP = -F / design.A * 1000.0
+        res.append(LoadResult(p, "ok", dV_mm3=0.1 * p, dP_kPa=dP, F_N=attachment_force(dP, design.A), V0_mm3=design.V0))
+    return SolveReport(res, mesh={"h": 2.0, "unknowns": 40}, timings={"mesh_s": 0.01, "total_s": 0.02})
+
+
 def _expected_ranking(study):
     """fake_solve's F at any load orders the designs by R - H1 (distinct here), best first."""
     return sorted(study.designs, key=lambda d: d.H1 - d.R)
@@ -457,6 +476,46 @@ def test_a_shortlist_chooses_the_last_stage_by_its_own_ranking(tmp_path, ranked_
     assert r.exit_code != 0 and "--shortlist 3 must be more than --refine-top 3" in r.output
     r = CliRunner().invoke(main, ["sweep", str(ranked_spec), "-o", str(out), "--shortlist", "5"])
     assert r.exit_code == 2 and "--shortlist needs --refine-top" in r.output
+
+
+def test_an_envelope_sweep_stores_each_walk_and_ranks_by_the_force_below_p_crit(tmp_path, ranked_spec, fake):
+    """--scenario envelope: each design's walk in one job, its p_crit and limit point on every
+    row, the loads past the limit point beyond_limit (not failed: exit 0), resumable; rank
+    --margin orders the designs by F at 0.8 p_crit, here a p_lim (0.8 c / (1 - 0.8 c)) with
+    c = 1 - 1/sqrt 2 in closed form; a plain rank of that file says where the envelopes are."""
+    solver = fake("balloon_solve")
+    out = tmp_path / "env.h5"
+    args = ["sweep", str(ranked_spec), "-o", str(out), "-j", "2", "--no-progress", "--scenario", "envelope"]
+    args += ["--mesh-size", "2", "--max-load", "20", "--step", "0.05"]
+    r = CliRunner().invoke(main, args, obj={"solver": solver})
+    assert r.exit_code == 0, r.output
+    df = read_results(out)
+    assert (df["scenario"] == "envelope").all() and len(df) == 12 * 400
+    assert set(df["status"]) == {"ok", "beyond_limit"} and (df["fidelity"] == "hyperelastic").all()
+    c = 1 - 1 / math.sqrt(2)
+    for (R, H1), walk in df.groupby(["R", "H1"]):
+        p_lim = 8 + 2 * H1
+        assert walk["p_crit_kPa"].nunique() == 1 and walk["p_crit_kPa"].iloc[0] == pytest.approx(p_lim * c, abs=0.1)
+        assert walk["limit_kPa"].iloc[0] == pytest.approx(p_lim - 0.01)
+        assert (walk.loc[walk["status"] == "beyond_limit", "p_in_kPa"] >= p_lim).all()
+    again = CliRunner().invoke(main, [*args, "--json"], obj={"solver": solver})
+    assert again.exit_code == 0 and json.loads(again.stdout)["skipped"] == 12 * 400
+    r = CliRunner().invoke(main, ["rank", str(out), "--margin", "0.8", "--json", "--top", "12"])
+    assert r.exit_code == 0, r.output
+    rows = json.loads(r.stdout)
+    score = {(d.R, d.H1): 0.01 * (1 + d.R) * (8 + 2 * d.H1) for d in load_study(ranked_spec).designs}
+    assert [(row["R"], row["H1"]) for row in rows] == sorted(score, key=lambda k: -score[k])
+    for row in rows:
+        p_lim = 8 + 2 * row["H1"]
+        assert row["F_N"] == pytest.approx(0.01 * (1 + row["R"]) * p_lim * 0.8 * c / (1 - 0.8 * c), rel=0.02)
+    r = CliRunner().invoke(main, ["rank", str(out)])
+    assert r.exit_code == 1 and "no attachment cases" in r.output and "--margin" in r.output
+    r = CliRunner().invoke(main, ["rank", str(out), "--margin", "1.5"])
+    assert r.exit_code == 1 and "--margin 1.5" in r.output
+    r = CliRunner().invoke(main, [*args[:6], "--scenario", "envelope", "--fidelity", "linear"], obj={"solver": solver})
+    assert r.exit_code == 1 and "needs the hyperelastic fidelity" in r.output
+    r = CliRunner().invoke(main, [*args[:6], "--max-load", "20"], obj={"solver": solver})
+    assert r.exit_code == 1 and "--max-load and --step set an envelope's walk" in r.output
 
 
 def test_two_stage_on_dask(tmp_path, ranked_spec, fake):

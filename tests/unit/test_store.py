@@ -151,6 +151,33 @@ def test_mesh_columns_and_a_file_written_before_them(tmp_path):
     assert new["rim_size"].isna().all() and (new["rim_fallback"] == aniso.rim_fallback).all()
 
 
+def test_a_version_1_file_reads_as_attachment_cases_and_an_append_raises_its_version(tmp_path):
+    """Schema 2 added the scenario, p_crit_kPa and limit_kPa columns: a version-1 file (without
+    them) reads, its rows attachment cases with no p_crit; appending adds the columns and the
+    version, and its case ids stay those of attachment cases."""
+    path = tmp_path / "r.h5"
+    write_records(path, _records(preset("design1")))
+    with h5py.File(path, "a") as f:  # as a cupflow of schema 1 wrote it
+        for name in ("scenario", "p_crit_kPa", "limit_kPa"):
+            del f["cases"][name]
+        f.attrs["schema_version"] = 1
+    journal_path(path).unlink()
+    df = read_results(path)
+    assert (df["scenario"] == "attachment").all() and df["p_crit_kPa"].isna().all()
+    lin = Fidelity(name="linear")
+    assert list(df["case_id"]) == [case_id(preset("design1"), Substrate(), p, lin) for p in (2.0, 9.0, 16.0)]
+    env = [dict(r, scenario="envelope", p_crit_kPa=7.0) for r in _records(preset("design2"))]
+    write_records(path, env)
+    with h5py.File(path) as f:
+        assert f.attrs["schema_version"] == SCHEMA_VERSION == 2
+    df = read_results(path)
+    assert list(df["scenario"]) == ["attachment"] * 3 + ["envelope"] * 3
+    assert df["p_crit_kPa"].iloc[:3].isna().all() and (df["p_crit_kPa"].iloc[3:] == 7.0).all()
+    # an envelope case has an id of its own at the same design, load and fidelity
+    d, sub = preset("design1"), Substrate()
+    assert case_id(d, sub, 16.0, lin, "envelope") != case_id(d, sub, 16.0, lin)
+
+
 def test_a_rerun_supersedes_the_old_record(tmp_path):
     path = tmp_path / "r.h5"
     d = preset("design1")
