@@ -21,6 +21,7 @@ whether a study with them would return the true top 10.  Figures go to docs/perf
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -49,6 +50,39 @@ def depth(order: list[str], wanted: list[str]) -> int:
     """The smallest M for which ``order[:M]`` holds every design of ``wanted``."""
     pos = {d: i + 1 for i, d in enumerate(order)}
     return max(pos.get(d, len(order) + 1) for d in wanted)
+
+
+def floor_table(paths: list[Path], load: float) -> None:
+    """Each production design's wall time in its sweep against its floor: its meshing plus one
+    factorisation of its mesh (the factorisations' own time over their count, from the extras)."""
+    rows = []
+    for path in paths:
+        df = read_results(path)
+        sel = df[(df["fidelity"] == "hyperelastic") & (df["edge_mesh"] == "aniso") & np.isclose(df["p_in_kPa"], load)]
+        for _, r in sel.drop_duplicates("design").iterrows():
+            extras = json.loads(r["extras"]) if r["extras"] else {}
+            n, fs = extras.get("factorisations"), extras.get("factorise_s")
+            if not n or fs is None:
+                continue
+            floor = float(r["mesh_s"]) + float(fs) / float(n)
+            fallback = "rim_fallback" in extras
+            rows.append((r["design"], float(r["wall_s"]), float(r["mesh_s"]), float(fs) / float(n), floor, fallback))
+    if not rows:
+        print("no production result with its factorisation time (factorise_s) to set against its floor")
+        return
+    ratio = np.array([w / f for _, w, _, _, f, _ in rows])
+    plain = np.array([w / f for _, w, _, _, f, fb in rows if not fb])
+    print(f"per-design cost against its floor (meshing + one factorisation), {len(rows)} production designs:")
+    for d, w, m, f1, fl, fb in sorted(rows, key=lambda r: -r[1] / r[4]):
+        print(
+            f"  {d:28s} wall {w:7.1f} s  mesh {m:5.1f} s  one factorisation {f1:5.1f} s  floor {fl:6.1f} s"
+            f"  ratio {w / fl:4.2f}{'  (rim fallback)' if fb else ''}"
+        )
+    print(
+        f"  ratio median {np.median(ratio):.2f}, mean {ratio.mean():.2f}; without the rim fallback "
+        f"({len(plain)} designs) median {np.median(plain) if len(plain) else float('nan'):.2f}; "
+        f"sum of walls over sum of floors {sum(r[1] for r in rows) / sum(r[4] for r in rows):.2f}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -121,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
             got = sorted(chosen, key=lambda d: -prod_f[d])[:top]
             row.append(f"K {kk}: {'yes' if set(got) == set(true_top) else f'{len(set(got) & set(true_top))}/{top}'}")
         print(f"  M {m}: " + ", ".join(row))
+    floor_table(args.production, args.load)
     if args.study is not None:
         st = ranked(args.study, args.load, fidelity="hyperelastic", edge_mesh="aniso")
         got = list(st["design"][:top])

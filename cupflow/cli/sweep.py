@@ -392,7 +392,7 @@ def _one_stage_dry_run(
         f"study {study.name}: {len(plan.designs)} designs x {len(study.loads)} loads "
         f"({', '.join(f'{p:g}' for p in study.loads)} kPa) = {plan.n_cases} cases, "
         f"{plan.study.substrate.kind} substrate, {plan.fidelity.name} fidelity, "
-        f"mesh size {plan.fidelity.mesh_size:g} mm"
+        f"mesh {plan.fidelity.mesh_label()}" + (f", {plan.scenario} scenario" if plan.scenario != "attachment" else "")
     )
     click.echo(f"already stored: {plan.skipped} cases; {_to_run_text(plan)}")
     click.echo(_estimate_text(est, workers))
