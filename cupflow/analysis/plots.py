@@ -11,6 +11,7 @@ by default the most accurate group of the table) and says which in its title.
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -417,6 +418,53 @@ def loads(
     return ax
 
 
+# Envelopes ----------------------------------------------------------------------------------
+
+
+def envelopes(sel: Selection, ax: Axes | None = None, *, top: int = 5, margin: float = 0.8) -> Axes:
+    """The stored walks of the ``top`` designs by F at ``margin`` times their own p_crit
+    (:func:`cupflow.analysis.rank.rank_at_margin`), each with its p_crit (diamond), its force at
+    the margin (circle) and the end of its walk (a cross at the limit point)."""
+    from cupflow.analysis.rank import rank_at_margin
+
+    table = rank_at_margin(sel, margin, top=top)
+    if table.empty:
+        raise SpecError(f"no envelope with a p_crit to draw ({sel.describe()}).")
+    ax = ax or new_axes((7.0, 4.6))
+    tab10 = matplotlib.colormaps["tab10"]
+    ok = sel.ok
+    for i, r in enumerate(table.to_dict(orient="records")):
+        walk = ok[ok["design"] == r["design"]].sort_values("p_in_kPa")
+        loads_ = np.concatenate([[0.0], walk["p_in_kPa"].to_numpy(float)])
+        forces = np.concatenate([[0.0], walk["F_N"].to_numpy(float)])
+        colour = tab10(i % 10)
+        label = f"{int(r['rank'])}. {display_name(r)}: p_crit {r['p_crit_kPa']:.3g} kPa"
+        ax.plot(loads_, forces, color=colour, lw=1.6, label=label, zorder=3)
+        ax.plot([r["p_crit_kPa"]], [np.interp(r["p_crit_kPa"], loads_, forces)], "D", color=colour, ms=6, zorder=4)
+        ax.plot([r["load_kPa"]], [r["F_N"]], "o", mfc="white", mec=colour, ms=6, zorder=4)
+        if math.isfinite(r["limit_kPa"]):
+            ax.plot([loads_[-1]], [forces[-1]], "X", color=colour, ms=8, zorder=4)
+    ax.axhline(0.0, color="0.35", lw=0.9, zorder=2)
+    ax.set_xlim(left=0)
+    ax.set_xlabel("actuation load p_in (kPa)")
+    ax.set_ylabel("attachment force F (N)")
+    ax.set_title(
+        f"Ballooning envelopes: the best {len(table)} by F at {margin:g} x p_crit\n"
+        f"{sel.describe()}{_fidelity_words(sel)}",
+        fontsize=9,
+    )
+    handles, _ = ax.get_legend_handles_labels()
+    grey = {"color": "0.4", "ls": "none"}
+    handles += [
+        Line2D([], [], marker="D", ms=6, label="p_crit", **grey),
+        Line2D([], [], marker="o", mfc="white", ms=6, label=f"F at {margin:g} x p_crit", **grey),
+        Line2D([], [], marker="X", ms=8, label="limit point (the walk's end)", **grey),
+    ]
+    ax.legend(handles=handles, fontsize=8, loc="upper left")
+    ax.grid(alpha=0.3)
+    return ax
+
+
 # Rigid against soft --------------------------------------------------------------------------
 
 #: Up to this many paired designs, each gets its own marker and legend entry.
@@ -491,7 +539,12 @@ def plot_file(kind: str, data: Any, out: str | Path, *, dpi: int = 150, **option
     """Draw one of the named figures of ``data`` (a results table, or a :class:`Selection` /
     :class:`Pairing`) and save it to ``out`` (PNG, SVG or PDF by the suffix; ``dpi``: a
     PNG's resolution)."""
-    funcs: dict[str, Callable[..., Axes]] = {"parallel": parallel, "loads": loads, "substrates": substrates}
+    funcs: dict[str, Callable[..., Axes]] = {
+        "parallel": parallel,
+        "loads": loads,
+        "substrates": substrates,
+        "envelopes": envelopes,
+    }
     try:
         func = funcs[kind]
     except KeyError:

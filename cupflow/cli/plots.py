@@ -121,6 +121,38 @@ def plot_loads(results, output, dpi, designs, top, substrate, fidelity, mesh) ->
     click.echo(plot_file("loads", sel, output, dpi=dpi, designs=names, top=top))
 
 
+@plot.command("envelopes")
+@_RESULTS
+@_OUT
+@click.option("--top", type=click.IntRange(min=1), default=5, show_default=True, help="How many designs to draw.")
+@click.option(
+    "--margin",
+    type=float,
+    default=0.8,
+    show_default=True,
+    metavar="FRACTION",
+    help="Rank the designs by F at this fraction of their own p_crit, as `cupflow rank --margin`.",
+)
+@selection_options
+@_DPI
+@friendly
+@library_messages
+def plot_envelopes(results, output, top, margin, substrate, fidelity, mesh, dpi) -> None:  # type: ignore[no-untyped-def]
+    """The walks to ballooning of the best envelopes (sweep --scenario envelope), p_crit marked.
+
+    \b
+    Example:
+        cupflow plot envelopes envelopes.h5 --top 5 -o envelopes.png
+    """
+    from cupflow.analysis.groups import choose
+    from cupflow.analysis.plots import plot_file
+    from cupflow.store.results import read_results
+
+    sel = choose(read_results(results), substrate=substrate, fidelity=fidelity, mesh=mesh, scenario="envelope")
+    note(sel)
+    click.echo(plot_file("envelopes", sel, output, dpi=dpi, top=top, margin=margin))
+
+
 @plot.command("substrates")
 @click.argument("results", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @_OUT

@@ -508,6 +508,9 @@ def test_an_envelope_sweep_stores_each_walk_and_ranks_by_the_force_below_p_crit(
     for row in rows:
         p_lim = 8 + 2 * row["H1"]
         assert row["F_N"] == pytest.approx(0.01 * (1 + row["R"]) * p_lim * 0.8 * c / (1 - 0.8 * c), rel=0.02)
+    fig = tmp_path / "envelopes.png"
+    r = CliRunner().invoke(main, ["plot", "envelopes", str(out), "-o", str(fig), "--top", "3"])
+    assert r.exit_code == 0 and fig.stat().st_size > 10_000, r.output
     r = CliRunner().invoke(main, ["rank", str(out)])
     assert r.exit_code == 1 and "no attachment cases" in r.output and "--margin" in r.output
     r = CliRunner().invoke(main, ["rank", str(out), "--margin", "1.5"])
