@@ -12,7 +12,7 @@ APT_PACKAGES := freefem++ libfreefem++ libfreefem++-dev libmumps-seq-dev libopen
 JOBS ?= $(shell nproc)
 OUT ?= results
 
-.PHONY: help install system-deps venv test test-all lint demo paper-sample paper-two-stage paper-best paper-rigid paper-soft figures benchmarks clean
+.PHONY: help install system-deps venv test test-all lint demo paper-sample paper-two-stage paper-best paper-rigid paper-soft envelopes figures benchmarks clean
 
 help:  ## show this help
 	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 16
@@ -86,6 +86,10 @@ paper-soft:  ## the top 10 designs of paper-rigid on the soft substrate (the sam
 	$(CUPFLOW) sweep workflows/paper.toml --substrate soft -o $(OUT)/paper-soft.h5 --best-of $(OUT)/paper-rigid.h5 \
 	  --best 10 --fidelity linear -j $(JOBS) --timeout 3600 $(OK3)
 	$(CUPFLOW) rank $(OUT)/paper-soft.h5 --load 16 --top 10
+
+envelopes:  ## design1's ballooning envelope on both substrates (hyperelastic, uniform 2 mm), figures in docs/img
+	$(CUPFLOW) envelope --preset design1 --mesh-size 2 --plot docs/img/envelope_design1_rigid.png --dpi 110
+	$(CUPFLOW) envelope --preset design1 --mesh-size 2 --substrate soft --plot docs/img/envelope_design1_soft.png --dpi 110
 
 figures:  ## the plots of the stored studies
 	$(CUPFLOW) plot parallel $(OUT)/paper-rigid.h5 -o $(OUT)/paper-rigid-parallel.png

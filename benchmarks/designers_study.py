@@ -10,7 +10,11 @@ Four results files of the same designs (workflows/paper.toml), each read by cupf
   reference ranking;
 * ``--production``: the reference's best designs at the hyperelastic production setting;
 * ``--study`` (optional): a run of the designer's study (``cupflow sweep workflows/paper.toml``),
-  whose production top 10 is checked against the true one.
+  whose production top 10 is checked against the true one;
+* ``--replay FILE`` (optional): copy the three inputs' cases into FILE (a new file) and run the
+  designer's study (``cupflow.study.stages.run_stages`` with its defaults) on it with a solver
+  that refuses to solve: the stages then pick their designs from the stored cases, and the run
+  fails if it needs a case the inputs do not hold.  Its top 10 is checked as ``--study``'s.
 
 Printed: how deep in the screening's ranking the reference's best lie (the M a shortlist needs),
 how the reference ranks against production (the K the last stage needs), the bound that no
@@ -85,12 +89,48 @@ def floor_table(paths: list[Path], load: float) -> None:
     )
 
 
+def refuse(design, loads, **kwargs):
+    """The replay's solver: every case the designer's study needs must be stored already."""
+    raise RuntimeError(f"the replay needed a case that is not stored: {design.label()} at {loads} kPa")
+
+
+def replay(path: Path, sources: list[Path]) -> tuple[Path, set[str]]:
+    """The designer's study of workflows/paper.toml on the stored cases of ``sources``."""
+    from cupflow import load_study
+    from cupflow.store.results import write_records
+    from cupflow.study.stages import DEFAULT_REFINE_TOP, DEFAULT_SHORTLIST, run_stages
+
+    if path.exists():
+        raise SystemExit(f"{path} exists: give a new file to replay the study in.")
+    for src in sources:
+        write_records(path, read_results(src).to_dict(orient="records"))
+    study = load_study(Path(__file__).resolve().parents[1] / "workflows" / "paper.toml")
+    summary = run_stages(
+        study,
+        path,
+        refine_top=DEFAULT_REFINE_TOP,
+        shortlist=DEFAULT_SHORTLIST,
+        workers=1,
+        progress=False,
+        processes=False,
+        solver=refuse,
+    )
+    stages = [summary.screening, summary.shortlist.summary if summary.shortlist else None, summary.refined]
+    print(
+        f"replay in {path.name}: M {DEFAULT_SHORTLIST}, K {DEFAULT_REFINE_TOP}; cases solved per stage "
+        + ", ".join(str(st.done + st.failed) for st in stages if st is not None)
+        + " (0: every stage found its cases stored)"
+    )
+    return path, {d.label() for d in summary.refinement.designs}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--screening", type=Path, required=True)
     ap.add_argument("--reference", type=Path, required=True)
     ap.add_argument("--production", type=Path, required=True, nargs="+")
     ap.add_argument("--study", type=Path, default=None)
+    ap.add_argument("--replay", type=Path, default=None, help="a new file to replay the designer's study in")
     ap.add_argument("--load", type=float, default=16.0)
     ap.add_argument("--top", type=int, default=10)
     args = ap.parse_args(argv)
@@ -156,8 +196,13 @@ def main(argv: list[str] | None = None) -> int:
             row.append(f"K {kk}: {'yes' if set(got) == set(true_top) else f'{len(set(got) & set(true_top))}/{top}'}")
         print(f"  M {m}: " + ", ".join(row))
     floor_table(args.production, args.load)
+    chosen = None
+    if args.replay is not None:
+        args.study, chosen = replay(args.replay, [args.screening, args.reference, *args.production])
     if args.study is not None:
         st = ranked(args.study, args.load, fidelity="hyperelastic", edge_mesh="aniso")
+        if chosen is not None:  # the designs the study's last stage chose, not every stored one
+            st = st[st["design"].isin(chosen)]
         got = list(st["design"][:top])
         print(
             f"the study in {args.study.name}: {len(st)} designs at production; its top {top} "

@@ -23,14 +23,16 @@ from cupflow.study.dispatch import SweepSummary, run_sweep
 from cupflow.study.jobs import Solver
 from cupflow.study.plan import Plan, make_plan, plan_for, stored_status, stratified_sample
 
-#: K of the designer's study (``cupflow sweep`` on a spec that names no fidelity): the screening's
-#: top K go to the hyperelastic fidelity.  Measured: at 16 kPa the hyperelastic top 10 of a
-#: 58-design stratified sample needed the screening's top 18 (docs/performance.md, "Screening and
-#: its agreement with the hyperelastic ranking").
-DEFAULT_REFINE_TOP = 20
+#: K of the designer's study (``cupflow sweep`` on a spec that names no fidelity): the shortlist's
+#: top K go to the hyperelastic production mesh.  Measured on workflows/paper.toml at 16 kPa
+#: (docs/performance.md, "The designer's study"): the production top 10 is the shortlist
+#: fidelity's top 10, in another order, so K = 10 holds it; 12 leaves a margin of two.
+DEFAULT_REFINE_TOP = 12
 
 #: M of the designer's study: the screening's best M go to the shortlist
-#: (:data:`~cupflow.model.fidelity.SHORTLIST`), whose best K go to the production mesh.
+#: (:data:`~cupflow.model.fidelity.SHORTLIST`).  Measured: the shortlist fidelity's top 50 (so
+#: the production top 10) lie within the linear screening's top 104, design1 at 100; 150 leaves a
+#: margin of half.
 DEFAULT_SHORTLIST = 150
 
 

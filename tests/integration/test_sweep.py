@@ -883,9 +883,8 @@ def test_cli_sweep_of_a_spec_without_a_fidelity_is_the_designers_study(tmp_path,
     assert len(lin) == 24 and (lin["mesh_size"] == SCREENING.mesh_size).all()
     short, final = hyp[hyp["edge_mesh"] != "aniso"], hyp[hyp["edge_mesh"] == "aniso"]
     assert len(short) == 24 and (short["mesh_size"] == SHORTLIST.mesh_size).all()  # every design, as 12 < M
-    assert len(final) == 24  # every design, as 12 < K
+    assert DEFAULT_REFINE_TOP >= 12 and len(final) == 24  # every design, as 12 <= K
     assert f"--shortlist {DEFAULT_SHORTLIST} is more than the 12" in r.output
-    assert DEFAULT_REFINE_TOP > 12 and f"--refine-top {DEFAULT_REFINE_TOP} is more than the 12" in r.output
     assert "stage 2 (shortlist, hyperelastic, mesh size 2 mm)" in r.output and "stage 3 (refinement" in r.output
     # --fidelity solves every design at that one fidelity
     one = tmp_path / "one.h5"
