@@ -12,7 +12,7 @@ APT_PACKAGES := freefem++ libfreefem++ libfreefem++-dev libmumps-seq-dev libopen
 JOBS ?= $(shell nproc)
 OUT ?= results
 
-.PHONY: help install system-deps venv test test-all lint demo paper-sample paper-two-stage paper-best paper-rigid paper-soft envelopes figures benchmarks clean
+.PHONY: help install system-deps venv test test-all lint demo paper-sample paper-two-stage paper-best paper-check paper-rigid paper-soft envelopes figures benchmarks clean
 
 help:  ## show this help
 	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 16
@@ -70,10 +70,20 @@ paper-two-stage:  ## all 1008 designs screened (about 20 min), then the top 20 +
 	$(CUPFLOW) results agreement $(OUT)/paper-two-stage.h5
 	$(CUPFLOW) rank $(OUT)/paper-two-stage.h5 --load 16 --top 10 --fidelity hyperelastic
 
-paper-best:  ## the designer's study: all 1008 designs screened, the top 20 at the hyperelastic production setting, about 1 h
+paper-best:  ## the designer's study: all 1008 designs screened, the best 150 shortlisted (hyperelastic, 2 mm), their best 12 at production
 	mkdir -p $(OUT)
 	$(CUPFLOW) sweep workflows/paper.toml -o $(OUT)/paper-best.h5 -j $(JOBS) --timeout 3600 $(OK3)
 	$(CUPFLOW) rank $(OUT)/paper-best.h5 --load 16 --top 10 --fidelity hyperelastic
+
+paper-check:  ## the designer's study checked: every design at the shortlist's fidelity (about 32 min), its best 24 at production (about 54 min), the stages' depths
+	mkdir -p $(OUT)
+	[ -f $(OUT)/check-screen.h5 ] || $(BIN)/python benchmarks/screening_sweep.py --results $(OUT)/check-screen.h5
+	$(CUPFLOW) sweep workflows/paper.toml --fidelity hyperelastic --mesh-size 2 -o $(OUT)/check-ref.h5 -j $(JOBS) $(OK3)
+	$(CUPFLOW) sweep workflows/paper.toml --fidelity hyperelastic --best-of $(OUT)/check-ref.h5 --best 24 \
+	  -o $(OUT)/check-prod24.h5 -j $(JOBS) --timeout 3600 $(OK3)
+	rm -f $(OUT)/check-replay.h5 $(OUT)/check-replay.h5.journal.jsonl
+	PYTHONPATH=. $(BIN)/python benchmarks/designers_study.py --screening $(OUT)/check-screen.h5 \
+	  --reference $(OUT)/check-ref.h5 --production $(OUT)/check-prod24.h5 --replay $(OUT)/check-replay.h5
 
 paper-rigid:  ## all 1008 designs x 2, 9, 16 kPa, rigid, linear at the production mesh (about 12-15 h, under 2 GB a worker)
 	mkdir -p $(OUT)

@@ -24,8 +24,8 @@ from cupflow.model.result import LoadResult
 
 #: p_crit's k: the force's slope at p_crit is this many times its small-load value.  2 is
 #: where a load step buys twice the force it bought at small loads: still a controllable
-#: response, and well before the limit point (design1: about 7 kPa against a limit near
-#: 19 kPa on the uniform 2 mm mesh).
+#: response, and well before the limit point (design1 on the uniform 2 mm mesh, 1 kPa steps:
+#: p_crit 6.0 kPa rigid and 6.8 kPa soft, the limit point above 19 kPa on both).
 DEFAULT_SLOPE_FACTOR = 2.0
 
 #: The walk's load step (kPa) and its largest load.
