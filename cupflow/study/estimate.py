@@ -23,6 +23,7 @@ CASE_SECONDS: dict[tuple[str, str], float] = {
     ("linear", mesh_label(4.0, 1.5)): 1.53 / 3,  # the screening mesh: 1008 designs in 12 min 53 s
     ("linear", mesh_label(1.0)): 12.0 / 3,  # the make targets' uniform 1 mm screening
     ("linear", mesh_label(1.19, 0.595, 0.297)): 105.0 / 3,  # the linear production mesh
+    ("hyperelastic", mesh_label(2.0)): 1943.0 * 2 / 1008 / 3,  # the shortlist's: 1008 designs in 32 min 23 s
     ("hyperelastic", mesh_label(2.0, 1.0, 0.5)): 335.8 * 2 / 24 / 3,  # 24 designs in 335.8 s
     ("hyperelastic", mesh_label(2.0, 1.0, 0.065, "aniso")): 188.0 / 3,  # the production mesh
     ("hyperelastic", mesh_label(1.19, 0.595, 0.297)): 2286.2 * 2 / 24 / 3,  # the isotropic production mesh
