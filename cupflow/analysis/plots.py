@@ -454,11 +454,10 @@ def envelopes(sel: Selection, ax: Axes | None = None, *, top: int = 5, margin: f
         fontsize=9,
     )
     handles, _ = ax.get_legend_handles_labels()
-    grey = {"color": "0.4", "ls": "none"}
     handles += [
-        Line2D([], [], marker="D", ms=6, label="p_crit", **grey),
-        Line2D([], [], marker="o", mfc="white", ms=6, label=f"F at {margin:g} x p_crit", **grey),
-        Line2D([], [], marker="X", ms=8, label="limit point (the walk's end)", **grey),
+        Line2D([], [], color="0.4", ls="none", marker="D", ms=6, label="p_crit"),
+        Line2D([], [], color="0.4", ls="none", marker="o", mfc="white", ms=6, label=f"F at {margin:g} x p_crit"),
+        Line2D([], [], color="0.4", ls="none", marker="X", ms=8, label="limit point (the walk's end)"),
     ]
     ax.legend(handles=handles, fontsize=8, loc="upper left")
     ax.grid(alpha=0.3)

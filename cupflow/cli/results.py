@@ -13,6 +13,7 @@ import click
 from cupflow.cli import main
 from cupflow.cli.common import friendly
 from cupflow.model.fidelity import FIDELITIES
+from cupflow.model.ids import SCENARIOS
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -223,9 +224,16 @@ def trends(results, load, substrate, fidelity, mesh, as_json) -> None:  # type: 
     help="Every substrate, fidelity and mesh in the file, not one (each row names its own in its columns).",
 )
 @click.option("--all-records", is_flag=True, help="Keep superseded records of re-run cases too.")
+@click.option(
+    "--scenario",
+    type=click.Choice(SCENARIOS),
+    default="attachment",
+    show_default=True,
+    help="The cases of this scenario: the attachment solves, or the envelopes' walks (sweep --scenario envelope).",
+)
 @friendly
 @library_messages
-def export(results, output, substrate, fidelity, mesh, all_groups, all_records) -> None:  # type: ignore[no-untyped-def]
+def export(results, output, substrate, fidelity, mesh, all_groups, all_records, scenario) -> None:  # type: ignore[no-untyped-def]
     """Export the cases of RESULTS (one row per case, every column) as CSV.
 
     One substrate, fidelity and mesh at a time, as `cupflow rank` (failed
@@ -236,6 +244,7 @@ def export(results, output, substrate, fidelity, mesh, all_groups, all_records) 
         cupflow export paper.h5 -o paper.csv
         cupflow export paper.h5 --fidelity linear --all-records | head
         cupflow export paper.h5 --all-groups -o everything.csv.gz
+        cupflow export envelopes.h5 --scenario envelope -o walks.csv
     """
     from cupflow.analysis.groups import choose
     from cupflow.store.results import read_results, write_table
@@ -246,14 +255,14 @@ def export(results, output, substrate, fidelity, mesh, all_groups, all_records) 
             raise click.UsageError("--all-groups exports every group: leave out --substrate, --fidelity and --mesh.")
         rows = df
     else:
-        sel = choose(df, substrate=substrate, fidelity=fidelity, mesh=mesh, ok_only=False)
+        sel = choose(df, substrate=substrate, fidelity=fidelity, mesh=mesh, ok_only=False, scenario=scenario)
         note(sel)
         rows = sel.cases
     text = write_table(rows, output)
     if output is None:
         click.echo(text, nl=False)
     else:
-        what = "every group" if all_groups else sel.describe()
+        what = "every group" if all_groups else sel.describe() + (f", {scenario}" if scenario != "attachment" else "")
         click.echo(f"{output}: {len(rows)} cases ({what})")
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import pytest
@@ -36,12 +37,12 @@ def test_design1_walks_to_its_limit_point_and_p_crit_lies_below_it(tmp_path):
     assert failed[0]["reason_code"] == "limit_point" and doc["stopped_at_limit_point"]
     assert ok[-1]["p_in_kPa"] <= doc["limit_kPa"] < failed[0]["p_in_kPa"]
     forces = [row["F_N"] for row in ok]
-    assert all(b > a for a, b in zip(forces, forces[1:], strict=False))  # F grows with the load
+    assert all(b > a for a, b in itertools.pairwise(forces))  # F grows with the load
     s0 = doc["small_load_slope_N_per_kPa"]
     assert s0 == pytest.approx(ok[0]["F_N"] / ok[0]["p_in_kPa"])
     # the slope between the walk's loads crosses 2 s0 in the interval p_crit lies in
     pts = [(0.0, 0.0)] + [(row["p_in_kPa"], row["F_N"]) for row in ok]
-    mids = [((p0 + p1) / 2, (f1 - f0) / (p1 - p0) / s0) for (p0, f0), (p1, f1) in zip(pts, pts[1:], strict=False)]
+    mids = [((p0 + p1) / 2, (f1 - f0) / (p1 - p0) / s0) for (p0, f0), (p1, f1) in itertools.pairwise(pts)]
     below = [m for m, ratio in mids if ratio < 2.0]
     above = [m for m, ratio in mids if ratio >= 2.0]
     assert below and above and max(below) <= doc["p_crit_kPa"] <= min(above) < doc["limit_kPa"]

@@ -493,7 +493,7 @@ def test_an_envelope_sweep_stores_each_walk_and_ranks_by_the_force_below_p_crit(
     assert (df["scenario"] == "envelope").all() and len(df) == 12 * 400
     assert set(df["status"]) == {"ok", "beyond_limit"} and (df["fidelity"] == "hyperelastic").all()
     c = 1 - 1 / math.sqrt(2)
-    for (R, H1), walk in df.groupby(["R", "H1"]):
+    for (_R, H1), walk in df.groupby(["R", "H1"]):
         p_lim = 8 + 2 * H1
         assert walk["p_crit_kPa"].nunique() == 1 and walk["p_crit_kPa"].iloc[0] == pytest.approx(p_lim * c, abs=0.1)
         assert walk["limit_kPa"].iloc[0] == pytest.approx(p_lim - 0.01)
@@ -508,6 +508,13 @@ def test_an_envelope_sweep_stores_each_walk_and_ranks_by_the_force_below_p_crit(
     for row in rows:
         p_lim = 8 + 2 * row["H1"]
         assert row["F_N"] == pytest.approx(0.01 * (1 + row["R"]) * p_lim * 0.8 * c / (1 - 0.8 * c), rel=0.02)
+    walks = tmp_path / "walks.csv"
+    r = CliRunner().invoke(main, ["export", str(out), "--scenario", "envelope", "-o", str(walks)])
+    assert r.exit_code == 0 and "4800 cases" in r.output, r.output
+    import pandas as pd
+
+    table = pd.read_csv(walks)
+    assert (table["scenario"] == "envelope").all() and table["p_crit_kPa"].notna().all()
     fig = tmp_path / "envelopes.png"
     r = CliRunner().invoke(main, ["plot", "envelopes", str(out), "-o", str(fig), "--top", "3"])
     assert r.exit_code == 0 and fig.stat().st_size > 10_000, r.output

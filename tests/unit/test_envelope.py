@@ -50,8 +50,9 @@ def test_a_linear_force_has_no_p_crit_and_the_limit_point_is_reported():
 
 def test_a_walk_stopped_by_another_failure_is_not_a_limit_point():
     loads = [1.0, 2.0, 3.0]
-    curve = _curve(lambda p: 0.01 * p, loads[:2]) + [
-        LoadResult(3.0, "failed", reason="an element inverted", extras={"reason_code": "inversion"})
+    curve = [
+        *_curve(lambda p: 0.01 * p, loads[:2]),
+        LoadResult(3.0, "failed", reason="an element inverted", extras={"reason_code": "inversion"}),
     ]
     env = p_crit(curve)
     assert env.limit_kPa is None and env.stopped_kPa == 3.0 and not env.stopped_at_limit_point
