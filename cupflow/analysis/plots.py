@@ -425,7 +425,7 @@ def envelopes(sel: Selection, ax: Axes | None = None, *, top: int = 5, margin: f
     """The stored walks of the ``top`` designs by F at ``margin`` times their own p_crit
     (:func:`cupflow.analysis.rank.rank_at_margin`), each with its p_crit (diamond), its force at
     the margin (circle) and the end of its walk (a cross at the limit point)."""
-    from cupflow.analysis.rank import rank_at_margin
+    from cupflow.analysis.rank import rank_at_margin, walk_points
 
     table = rank_at_margin(sel, margin, top=top)
     if table.empty:
@@ -434,9 +434,7 @@ def envelopes(sel: Selection, ax: Axes | None = None, *, top: int = 5, margin: f
     tab10 = matplotlib.colormaps["tab10"]
     ok = sel.ok
     for i, r in enumerate(table.to_dict(orient="records")):
-        walk = ok[ok["design"] == r["design"]].sort_values("p_in_kPa")
-        loads_ = np.concatenate([[0.0], walk["p_in_kPa"].to_numpy(float)])
-        forces = np.concatenate([[0.0], walk["F_N"].to_numpy(float)])
+        loads_, forces = walk_points(ok[ok["design"] == r["design"]])
         colour = tab10(i % 10)
         label = f"{int(r['rank'])}. {display_name(r)}: p_crit {r['p_crit_kPa']:.3g} kPa"
         ax.plot(loads_, forces, color=colour, lw=1.6, label=label, zorder=3)

@@ -268,6 +268,15 @@ MARGIN_COLUMNS = (
 )
 
 
+def walk_points(walk: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """A stored envelope walk's ok rows as its curve from rest: loads and F, from (0, 0), ascending."""
+    walk = walk.sort_values("p_in_kPa")
+    return (
+        np.concatenate([[0.0], walk["p_in_kPa"].to_numpy(float)]),
+        np.concatenate([[0.0], walk["F_N"].to_numpy(float)]),
+    )
+
+
 def rank_at_margin(sel: Selection, margin: float, top: int | None = None) -> pd.DataFrame:
     """Designs of an envelope selection ranked by F at ``margin`` times their own p_crit.
 
@@ -288,8 +297,7 @@ def rank_at_margin(sel: Selection, margin: float, top: int | None = None) -> pd.
             missing += 1
             continue
         p = float(margin * crit.iloc[0])
-        loads = np.concatenate([[0.0], walk["p_in_kPa"].to_numpy(float)])
-        forces = np.concatenate([[0.0], walk["F_N"].to_numpy(float)])
+        loads, forces = walk_points(walk)
         first = walk.iloc[0]
         rows.append(
             {

@@ -69,10 +69,15 @@ class Envelope:
     def stopped_at_limit_point(self) -> bool:
         return self.limit_kPa is not None
 
+    @property
+    def points(self) -> list[tuple[float, float]]:
+        """The converged curve from rest: (0, 0), then (load, F) of each ok load."""
+        return curve_points(self.curve)
+
     def force_at(self, p: float) -> float | None:
         """F at load ``p`` (kPa), interpolated linearly between converged loads (from 0 at rest);
         None outside the converged range."""
-        pts = [(0.0, 0.0), *((r.p_in_kPa, float(r.F_N)) for r in self.curve if r.ok and r.F_N is not None)]
+        pts = self.points
         if p < 0 or p > pts[-1][0]:
             return None
         for (p0, f0), (p1, f1) in itertools.pairwise(pts):
@@ -113,10 +118,20 @@ def walk_loads(max_load: float = DEFAULT_MAX_LOAD_KPA, step: float = DEFAULT_STE
     return loads
 
 
-def p_crit(curve: Sequence[LoadResult], slope_factor: float = DEFAULT_SLOPE_FACTOR) -> Envelope:
-    """The envelope of a walked curve (ascending loads): p_crit, the limit point, where it stopped."""
+def curve_points(curve: Sequence[LoadResult]) -> list[tuple[float, float]]:
+    """(0, 0) at rest, then (load, F) of each ok load of ``curve``, ascending."""
+    ok = sorted((r for r in curve if r.ok and r.F_N is not None), key=lambda r: r.p_in_kPa)
+    return [(0.0, 0.0), *((r.p_in_kPa, float(r.F_N)) for r in ok)]  # type: ignore[arg-type]
+
+
+def check_slope_factor(slope_factor: float) -> None:
     if not (math.isfinite(slope_factor) and slope_factor > 1):
         raise DesignError(f"--slope-factor {slope_factor:g}: give a factor above 1.")
+
+
+def p_crit(curve: Sequence[LoadResult], slope_factor: float = DEFAULT_SLOPE_FACTOR) -> Envelope:
+    """The envelope of a walked curve (ascending loads): p_crit, the limit point, where it stopped."""
+    check_slope_factor(slope_factor)
     rows = sorted(curve, key=lambda r: r.p_in_kPa)
     ok: list[LoadResult] = []
     stopped: LoadResult | None = None
@@ -142,7 +157,7 @@ def p_crit(curve: Sequence[LoadResult], slope_factor: float = DEFAULT_SLOPE_FACT
     if not ok:
         env.note = "no load converged: no envelope"
         return env
-    pts = [(0.0, 0.0), *((r.p_in_kPa, float(r.F_N)) for r in ok)]  # type: ignore[arg-type]
+    pts = curve_points(ok)
     s0 = pts[1][1] / pts[1][0]
     env.small_load_slope_N_per_kPa = s0
     if s0 == 0:
@@ -185,14 +200,11 @@ def envelope(
             "linearly with the load by construction, so it has no p_crit."
         )
     loads = walk_loads(max_load, step)
-    p_crit(  # checks the slope factor before any solve
-        [LoadResult(loads[0], "failed", reason="not solved")], slope_factor
-    )
+    check_slope_factor(slope_factor)  # before any solve
     from cupflow.solve import solve
 
     report = solve(design, loads, fidelity=fidelity, substrate=substrate, timeout=timeout, keep=keep)
-    env = p_crit(report.results, slope_factor)
-    return env
+    return p_crit(report.results, slope_factor)
 
 
 #: The column names ``--measured`` accepts for a measured point's load and force.
@@ -249,7 +261,7 @@ def plot_envelope(
 
     check_format(path)
     ax = new_axes((6.4, 4.4))
-    pts = [(0.0, 0.0), *((r.p_in_kPa, float(r.F_N)) for r in env.curve if r.ok and r.F_N is not None)]
+    pts = env.points
     ax.plot([p for p, _ in pts], [f for _, f in pts], "-o", color="#21468b", ms=3, lw=1.6, label="cupflow")
     if env.small_load_slope_N_per_kPa is not None and len(pts) > 1:
         top = pts[-1][0]
