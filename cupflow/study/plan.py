@@ -135,7 +135,9 @@ def make_plan(
                 f"--scenario envelope needs the hyperelastic fidelity (given {fid.name}): the linear F grows "
                 "linearly with the load by construction, so it has no p_crit."
             )
-        walk = walk_loads(DEFAULT_MAX_LOAD_KPA if max_load is None else max_load, step or DEFAULT_STEP_KPA)
+        walk = walk_loads(
+            DEFAULT_MAX_LOAD_KPA if max_load is None else max_load, DEFAULT_STEP_KPA if step is None else step
+        )
         study = replace(study, loads=tuple(walk))
     elif max_load is not None or step is not None:
         raise SpecError("--max-load and --step set an envelope's walk: give them with --scenario envelope.")
