@@ -524,7 +524,7 @@ def test_an_envelope_sweep_stores_each_walk_and_ranks_by_the_force_below_p_crit(
     assert r.exit_code == 1 and "--margin 1.5" in r.output
     r = CliRunner().invoke(main, [*args[:6], "--scenario", "envelope", "--fidelity", "linear"], obj={"solver": solver})
     assert r.exit_code == 1 and "needs the hyperelastic fidelity" in r.output
-    r = CliRunner().invoke(main, [*args[:8], "--mesh-size", "2", "--step", "0"], obj={"solver": solver})
+    r = CliRunner().invoke(main, [*args[:9], "--mesh-size", "2", "--step", "0"], obj={"solver": solver})
     assert r.exit_code == 1 and "--step 0" in r.output  # not the default step in its place
     r = CliRunner().invoke(main, [*args[:6], "--max-load", "20"], obj={"solver": solver})
     assert r.exit_code == 1 and "--max-load and --step set an envelope's walk" in r.output
