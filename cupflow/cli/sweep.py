@@ -33,6 +33,7 @@ from cupflow.study.stages import (
     run_stages,
     screening_fidelity,
     shortlist_fidelity,
+    shortlist_plan,
 )
 
 
@@ -532,9 +533,7 @@ def _staged_dry_run(
     stages: list[tuple[str, Plan, Estimate, Refinement | None]] = [("screening", first, est1, None)]
     before = first
     if counts["shortlist"]:
-        short, short_choice = refine_plan(
-            first, output, counts["shortlist"], **again, fidelity=shortlist_fidelity(), option="--shortlist"
-        )
+        short, short_choice = shortlist_plan(first, output, counts["shortlist"], **again)
         stages.append(("shortlist", short, estimate(short, output, workers, calibrate=False), short_choice))
         before = short
     last, choice = refine_plan(

@@ -228,6 +228,29 @@ def refine_plan(
     return plan_for(study, ref.designs, fid, stored, retry_failed, timeout), ref
 
 
+def shortlist_plan(
+    screening: Plan,
+    path: str | Path,
+    shortlist: int,
+    *,
+    seed: int = 0,
+    retry_failed: bool = False,
+    timeout: float | None = None,
+) -> tuple[Plan, Refinement]:
+    """The shortlist: the screening's best ``shortlist`` at :func:`shortlist_fidelity`
+    (:func:`refine_plan`, its notes naming ``--shortlist``)."""
+    return refine_plan(
+        screening,
+        path,
+        shortlist,
+        seed=seed,
+        retry_failed=retry_failed,
+        timeout=timeout,
+        fidelity=shortlist_fidelity(),
+        option="--shortlist",
+    )
+
+
 @dataclass
 class StageRun:
     """One stage after the first: how its designs were chosen, its fidelity, its sweep."""
@@ -330,15 +353,8 @@ def run_stages(
     step("screening", first)
     before, middle = screening, None
     if shortlist:
-        short, short_choice = refine_plan(
-            screening,
-            path,
-            shortlist,
-            seed=seed,
-            retry_failed=retry_failed,
-            timeout=timeout,
-            fidelity=shortlist_fidelity(),
-            option="--shortlist",
+        short, short_choice = shortlist_plan(
+            screening, path, shortlist, seed=seed, retry_failed=retry_failed, timeout=timeout
         )
         step("shortlist-selection", short_choice)
         swept = run_sweep(short, path, progress=progress, desc="shortlist", **run)
