@@ -11,6 +11,14 @@
 //   load "cupflow_yeoh"
 //   yeohSetup(Th, el, xyz, wmap, pel, scale, mat);  // once per mesh
 //   yeohWalls(Th, [channelLabel, chamberLabel]);    // the loaded walls
+//   yeohWalls(Th, [channel, chamber, base]);        // and the base's faces, dry until wetted
+//   yeohWet(w);                                     // base faces whose 3 vertices have w != 0 are
+//                                                   // chamber walls (the gas under a lifted lip)
+//   yeohContact([kn, kt, mu, slip]);                // the base on the rigid plane z = 0 (penalty)
+//   yeohContactUpdate(u[]);                         // the contact's active set from the gaps (changes)
+//   yeohContactCommit(u[]);                         // a converged step: the friction's anchors
+//   yeohContactKeep(0 or 1);                        // keep the contact's states, or put them back
+//   yeohContactState(u[], out);                     // the contact's resultants and areas (10 values)
 //   real minJ = yeohMinJ(u[]);                      // smallest det F at the quadrature points
 //   yeohResidual(u[], R, [pin, dPc]);               // R += int P : grad v (+ int q (J - 1 - p/kappa))
 //                                                   //      + pin int_channel m.v + dPc int_chamber m.v
@@ -24,6 +32,7 @@
 // matrix exists once, with no FreeFEM matrix and no solver's copy of it:
 //
 //   yeohSolver(mask, lparams, [tgv, sym, verbosity]); // once: Dirichlet mask, cupflow_mumps's lparams
+//   yeohFix(mask);                                    // a new Dirichlet mask (contact's active set)
 //   yeohAssemble(u[], [pin, dPc]);                    // the tangent at u, tgv on the masked diagonal
 //   yeohFactor(u[]);                                  // 0, or 1 after a failed factorisation
 //   yeohSolve(b, x);                                  // x = K^-1 b (NaN after a failure)
@@ -87,9 +96,12 @@ struct Model {
   vector< double > vol, scale;
   vector< double > xv;          // nt * 12: the vertices' coordinates (the cavities' volumes)
   double C1 = 0, C2 = 0, C3 = 0, kappa = 1;
-  // the loaded walls: boundary triangles of the channel (0) and chamber (1) labels
+  // the loaded walls: boundary triangles of the channel (0) and chamber (1) labels, and the
+  // base's (dry, -1, until yeohWet makes them chamber walls)
   struct Face {
     int k, which;
+    bool base;
+    int v[3];            // the mesh's vertex numbers
     double lam[7][4];    // the face rule's points in the element's barycentric coordinates
     double N[3], area;   // outward unit normal (reference configuration), area
   };
@@ -325,7 +337,8 @@ double yeohSetup(const Mesh3 *const &pTh, KN< long > *const &el, KN< double > *c
 // both exactly (degree 4).
 double yeohWalls(const Mesh3 *const &pTh, KN< long > *const &labels) {
   if (!model.ready) refuse("yeohSetup must come first.");
-  if (labels->N( ) != 2) refuse("yeohWalls takes [channel label, chamber label].");
+  if (labels->N( ) != 2 && labels->N( ) != 3) refuse("yeohWalls takes [channel label, chamber label(, base label)].");
+  const long baseLabel = labels->N( ) == 3 ? (*labels)[2] : -1000000;
   const Mesh3 &Th = *pTh;
   if (Th.nt != model.nt) refuse("the mesh is not the setup's.");
   const GQuadratureFormular< R2 > &qf = QuadratureFormular_T_5;
@@ -334,16 +347,19 @@ double yeohWalls(const Mesh3 *const &pTh, KN< long > *const &labels) {
   for (int b = 0; b < Th.nbe; ++b) {
     const long lab = Th.be(b).lab;
     const int which = lab == (*labels)[0] ? 0 : lab == (*labels)[1] ? 1 : -1;
-    if (which < 0) continue;
+    const bool isBase = which < 0 && lab == baseLabel;
+    if (which < 0 && !isBase) continue;
     int ie;
     const int k = Th.BoundaryElement(b, ie);
     Model::Face f;
     f.k = k;
     f.which = which;
+    f.base = isBase;
     int fv[3], n = 0;
     for (int a = 0; a < 4; ++a)
       if (a != ie) fv[n++] = a;
     const Mesh3::Element &K = Th[k];
+    for (int a = 0; a < 3; ++a) f.v[a] = int(Th(K[fv[a]]));
     const R3 A = K[fv[0]], B = K[fv[1]], C = K[fv[2]], O = K[ie];
     R3 nn = (B - A) ^ (C - A);
     const double len = nn.norme( );
@@ -364,6 +380,26 @@ double yeohWalls(const Mesh3 *const &pTh, KN< long > *const &labels) {
   }
   model.walls = true;
   return double(model.faces.size( ));
+}
+
+// Wet (chamber wall, 1) the base faces whose three vertices have a nonzero flag, dry (-1) the
+// others; the number of wet faces.  The gas that enters a gap under a lifted lip loads its
+// underside and counts in the chamber's volume (Boyle); the caller factorises again.
+double yeohWet(KN< double > *const &flags) {
+  if (!model.walls) refuse("yeohWalls must come before yeohWet.");
+  const KN< double > &w = *flags;
+  long wet = 0;
+  for (Model::Face &f : model.faces) {
+    if (!f.base) continue;
+    bool all = true;
+    for (int a = 0; a < 3; ++a) {
+      if (f.v[a] < 0 || f.v[a] >= w.N( )) refuse("yeohWet's flags must hold one value per mesh vertex.");
+      if (w[f.v[a]] == 0.) all = false;
+    }
+    f.which = all ? 1 : -1;
+    if (all) ++wet;
+  }
+  return double(wet);
 }
 
 const double *faceWeights( ) {
@@ -409,6 +445,7 @@ void wallResidual(const KN< double > &u, KN< double > &R, const double p[2]) {
   const double *wq = faceWeights( );
   double ue[34], g[kNodes][3], phi[kNodes], F[3][3], m[3];
   for (const Model::Face &f : model.faces) {
+    if (f.which < 0) continue;
     const double pw = p[f.which];
     if (pw == 0.) continue;
     gather(f.k, u, ue);
@@ -507,6 +544,10 @@ double yeohMinJ(KN< double > *const &u) {
   return minJ(*u);
 }
 
+// the base's contact with the plane (below): on, and its residual
+bool contactOn( );
+void contactResidual(const KN< double > &u, KN< double > &R);
+
 // ---- residual ------------------------------------------------------------------------
 double loadsOf(const KN< double > &loads, double p[2]) {
   if (loads.N( ) != 2) refuse("the wall loads must be [channel pressure, chamber pressure].");
@@ -544,6 +585,7 @@ double yeohResidual(KN< double > *const &pu, KN< double > *const &pR, KN< double
     for (int m = 0; m < model.nd; ++m) R[dk[m]] += re[m];
   }
   wallResidual(u, R, pw);
+  if (contactOn( )) contactResidual(u, R);
   return 0.;
 }
 
@@ -632,6 +674,7 @@ void wallTangent(const KN< double > &u, vector< double > &val, int half, const d
   const double *wq = faceWeights( );
   double ue[34], g[kNodes][3], phi[kNodes], F[3][3], m[3], dm[kNodes][3][3], ke[30][30];
   for (const Model::Face &f : model.faces) {
+    if (f.which < 0) continue;
     const double pw = p[f.which];
     if (pw == 0.) continue;
     gather(f.k, u, ue);
@@ -648,6 +691,290 @@ void wallTangent(const KN< double > &u, vector< double > &val, int half, const d
     }
     scatter(&model.dof[model.nd * f.k], 30, &ke[0][0], 30, half, val);
   }
+}
+
+// ---- contact of the base with the rigid plane z = 0 -------------------------------------
+// Penalty contact at the base faces' 7 points (the stiffnesses kn and kt are factors of E / h,
+// E = 6 C1 the body's small-strain Young's modulus, h the base faces' mean square root of area:
+// the penalty scales with the mesh, and is one number on the whole base, so a uniform pressure
+// stays uniform), each point in one of three states, frozen while
+// Newton solves (so that Newton's problem is smooth) and updated by yeohContactUpdate between
+// solves (the active set):
+//   open (0): no force;
+//   sticking (1): the plane pushes with pn = kn (-g), g = z + u3 the gap, and holds the point
+//     by a tangential spring kt to its anchor;
+//   slipping (2): pn as sticking, and a tangential force mu pn along the direction the
+//     spring's force had when the point started to slip (Coulomb).
+// A point at rest on the plane starts sticking (a base resting on the plane is held from the
+// first iteration).  yeohContactUpdate opens a point whose gap is positive (it pulls on the
+// plane), closes an open point below the plane, and, with slip on, lets a point whose spring
+// force from its anchor exceeds mu pn slip along that force (and sticks it again below).  A point that changed flipLimit times since the last commit
+// stays touching (a point at the edge of a wet gap can cycle).  yeohContactCommit, at a
+// converged step, moves the anchors (an open point's follows it, a slipping point's sits where
+// its force leaves it) and resets the counts.  Forces are the plane's on the body.
+struct Penalty {
+  bool on = false;
+  double kn = 0., kt = 0., mu = 0.;
+  bool slip = false;
+  int flipLimit = 3;
+  double h = 1.;               // the base faces' mean square root of area (mm)
+  vector< int > faces;         // indices of the base faces in model.faces
+  vector< double > anchor;     // 2 per face point
+  vector< double > dir;        // 2 per face point: a slipping point's force direction
+  vector< char > state;        // per face point: 0 open, 1 sticking, 2 slipping
+  vector< int > flips;
+};
+Penalty pen;
+bool contactOn( ) { return pen.on; }
+
+struct PenPoint {
+  double g, u[3], pn, t[2], trial[2], kn, kt;
+};
+
+// the point's gap, displacement and (in its state) forces; trial: the spring's force
+void penAt(const Model::Face &f, int q, const double *ue, size_t idx, double phi[kNodes], PenPoint &pp) {
+  valuesAt(f.lam[q], phi);
+  double z = 0.;
+  for (int a = 0; a < 4; ++a) z += f.lam[q][a] * zVertex(f.k, a);
+  for (int c = 0; c < 3; ++c) {
+    pp.u[c] = 0.;
+    for (int n = 0; n < kNodes; ++n) pp.u[c] += phi[n] * ue[3 * n + c];
+  }
+  pp.g = z + pp.u[2];
+  const double *an = &pen.anchor[2 * idx];
+  pp.kn = pen.kn * 6. * model.C1 / pen.h;
+  pp.kt = pen.kt * 6. * model.C1 / pen.h;
+  pp.trial[0] = -pp.kt * (pp.u[0] - an[0]);
+  pp.trial[1] = -pp.kt * (pp.u[1] - an[1]);
+  const int st = pen.state[idx];
+  pp.pn = st ? -pp.kn * pp.g : 0.;
+  pp.t[0] = pp.t[1] = 0.;
+  if (st == 1) {
+    pp.t[0] = pp.trial[0];
+    pp.t[1] = pp.trial[1];
+  } else if (st == 2) {
+    pp.t[0] = pen.mu * pp.pn * pen.dir[2 * idx];
+    pp.t[1] = pen.mu * pp.pn * pen.dir[2 * idx + 1];
+  }
+}
+
+double yeohContact(KN< double > *const &par) {
+  if (!model.walls) refuse("yeohWalls (with the base's label) must come before yeohContact.");
+  if (par->N( ) != 4) refuse("yeohContact takes [kn, kt, mu, slip].");
+  pen.kn = (*par)[0];
+  pen.kt = (*par)[1];
+  pen.mu = (*par)[2];
+  pen.slip = (*par)[3] != 0.;
+  if (!(pen.kn > 0.) || !(pen.kt > 0.) || !(pen.mu >= 0.)) refuse("yeohContact needs kn > 0, kt > 0 and mu >= 0.");
+  if (!pen.on) {
+    pen.faces.clear( );
+    double hs = 0.;
+    for (size_t i = 0; i < model.faces.size( ); ++i)
+      if (model.faces[i].base) {
+        pen.faces.push_back(int(i));
+        hs += sqrt(model.faces[i].area);
+      }
+    if (!pen.faces.empty( )) pen.h = hs / double(pen.faces.size( ));
+    const size_t np = 7 * pen.faces.size( );
+    pen.anchor.assign(2 * np, 0.);
+    pen.dir.assign(2 * np, 0.);
+    pen.state.assign(np, 1);
+    pen.flips.assign(np, 0);
+    pen.on = true;
+  }
+  return double(pen.faces.size( ));
+}
+
+void needContact(const KN< double > &u) {
+  needReady(u);
+  if (!pen.on) refuse("yeohContact must come first.");
+}
+
+void contactResidual(const KN< double > &u, KN< double > &R) {
+  const double *wq = faceWeights( );
+  double ue[34], phi[kNodes];
+  PenPoint pp;
+  for (size_t b = 0; b < pen.faces.size( ); ++b) {
+    const Model::Face &f = model.faces[pen.faces[b]];
+    gather(f.k, u, ue);
+    const int *dk = &model.dof[model.nd * f.k];
+    for (int q = 0; q < 7; ++q) {
+      const size_t idx = 7 * b + q;
+      if (!pen.state[idx]) continue;
+      penAt(f, q, ue, idx, phi, pp);
+      const double w = wq[q] * f.area;
+      for (int n = 0; n < kNodes; ++n) {
+        R[dk[3 * n + 0]] -= w * pp.t[0] * phi[n];
+        R[dk[3 * n + 1]] -= w * pp.t[1] * phi[n];
+        R[dk[3 * n + 2]] -= w * pp.pn * phi[n];
+      }
+    }
+  }
+}
+
+// the contact's tangent: kn on the normal, kt on a sticking point's tangential components, and a
+// slipping point's friction mu pn through pn's dependence on the gap.  That term is unsymmetric:
+// in symmetric storage (half) it is left out and Newton converges slowly where the lip slips,
+// so a pull factorises the full matrix (NewtonOptions.symmetric False).
+void contactTangent(const KN< double > &u, vector< double > &val, int half) {
+  const double *wq = faceWeights( );
+  double phi[kNodes], ke[30][30];
+  for (size_t b = 0; b < pen.faces.size( ); ++b) {
+    const Model::Face &f = model.faces[pen.faces[b]];
+    bool any = false;
+    for (int a = 0; a < 30; ++a)
+      for (int c = 0; c < 30; ++c) ke[a][c] = 0.;
+    for (int q = 0; q < 7; ++q) {
+      const size_t idx = 7 * b + q;
+      const int st = pen.state[idx];
+      if (!st) continue;
+      any = true;
+      valuesAt(f.lam[q], phi);
+      const double w = wq[q] * f.area;
+      const double kn = pen.kn * 6. * model.C1 / pen.h;
+      const double kt = st == 1 ? pen.kt * 6. * model.C1 / pen.h : 0.;
+      for (int n = 0; n < kNodes; ++n)
+        for (int m = 0; m < kNodes; ++m) {
+          const double pm = w * phi[n] * phi[m];
+          ke[3 * n + 0][3 * m + 0] += kt * pm;
+          ke[3 * n + 1][3 * m + 1] += kt * pm;
+          ke[3 * n + 2][3 * m + 2] += kn * pm;
+          if (st == 2 && !half) {
+            ke[3 * n + 0][3 * m + 2] += pen.mu * kn * pen.dir[2 * idx] * pm;
+            ke[3 * n + 1][3 * m + 2] += pen.mu * kn * pen.dir[2 * idx + 1] * pm;
+          }
+        }
+    }
+    (void)u;
+    if (any) scatter(&model.dof[model.nd * f.k], 30, &ke[0][0], 30, half, val);
+  }
+}
+
+// the states from the converged state's gaps and forces; the number of points changed
+double yeohContactUpdate(KN< double > *const &pu) {
+  const KN< double > &u = *pu;
+  needContact(u);
+  double ue[34], phi[kNodes];
+  PenPoint pp;
+  long changed = 0;
+  for (size_t b = 0; b < pen.faces.size( ); ++b) {
+    const Model::Face &f = model.faces[pen.faces[b]];
+    gather(f.k, u, ue);
+    for (int q = 0; q < 7; ++q) {
+      const size_t idx = 7 * b + q;
+      penAt(f, q, ue, idx, phi, pp);
+      char &st = pen.state[idx];
+      const bool locked = pen.flips[idx] >= pen.flipLimit;
+      if (st && pp.g > 0. && !locked) {
+        st = 0;
+        ++pen.flips[idx];
+        ++changed;
+      } else if (!st && pp.g < 0.) {
+        st = 1;
+        pen.anchor[2 * idx] = pp.u[0];
+        pen.anchor[2 * idx + 1] = pp.u[1];
+        ++pen.flips[idx];
+        ++changed;
+      } else if (st && pen.slip) {
+        // Coulomb's return: the spring's force from the anchor (the state at the last converged
+        // step) slips where it exceeds mu pn, along itself; below, the point sticks
+        const double tr = hypot(pp.trial[0], pp.trial[1]);
+        if (st == 1 && tr > pen.mu * max(pp.pn, 0.) && tr > 0.) {
+          // the direction is the step's: a slipping point keeps it until the step converges
+          st = 2;
+          pen.dir[2 * idx] = pp.trial[0] / tr;
+          pen.dir[2 * idx + 1] = pp.trial[1] / tr;
+          ++changed;
+        } else if (st == 2 && tr <= pen.mu * max(pp.pn, 0.) && pen.flips[idx] < pen.flipLimit) {
+          st = 1;
+          ++pen.flips[idx];
+          ++changed;
+        }
+      }
+    }
+  }
+  return double(changed);
+}
+
+double yeohContactCommit(KN< double > *const &pu) {
+  const KN< double > &u = *pu;
+  needContact(u);
+  double ue[34], phi[kNodes];
+  PenPoint pp;
+  for (size_t b = 0; b < pen.faces.size( ); ++b) {
+    const Model::Face &f = model.faces[pen.faces[b]];
+    gather(f.k, u, ue);
+    for (int q = 0; q < 7; ++q) {
+      const size_t idx = 7 * b + q;
+      penAt(f, q, ue, idx, phi, pp);
+      double *a = &pen.anchor[2 * idx];
+      if (pen.state[idx] == 0) {
+        a[0] = pp.u[0];
+        a[1] = pp.u[1];
+      } else if (pen.state[idx] == 2) {
+        // where its force leaves it; the next step decides afresh whether and where it slips
+        a[0] = pp.u[0] + pp.t[0] / pp.kt;
+        a[1] = pp.u[1] + pp.t[1] / pp.kt;
+        pen.state[idx] = 1;
+      }
+      pen.flips[idx] = 0;
+    }
+  }
+  return 0.;
+}
+
+// the states and anchors kept and put back (a step that failed): which = 0 keep, 1 restore
+vector< double > keptAnchor, keptDir;
+vector< char > keptState;
+double yeohContactKeep(const long &which) {
+  if (!pen.on) refuse("yeohContact must come first.");
+  if (which == 0) {
+    keptAnchor = pen.anchor;
+    keptDir = pen.dir;
+    keptState = pen.state;
+  } else {
+    if (keptState.size( ) != pen.state.size( )) refuse("yeohContactKeep(1) needs a yeohContactKeep(0) first.");
+    pen.anchor = keptAnchor;
+    pen.dir = keptDir;
+    pen.state = keptState;
+  }
+  fill(pen.flips.begin( ), pen.flips.end( ), 0);
+  return 0.;
+}
+
+// [normal force, tangential x, tangential y, touching area, slipping area, largest
+// penetration, the number of touching points, of slipping points, the smallest and largest
+// contact pressure at a touching point] (undeformed areas)
+double yeohContactState(KN< double > *const &pu, KN< double > *const &out) {
+  const KN< double > &u = *pu;
+  needContact(u);
+  if (out->N( ) != 10) refuse("yeohContactState's output holds 10 values.");
+  const double *wq = faceWeights( );
+  double ue[34], phi[kNodes], r[10] = {0., 0., 0., 0., 0., 0., 0., 0., 1e300, -1e300};
+  PenPoint pp;
+  for (size_t b = 0; b < pen.faces.size( ); ++b) {
+    const Model::Face &f = model.faces[pen.faces[b]];
+    gather(f.k, u, ue);
+    for (int q = 0; q < 7; ++q) {
+      const size_t idx = 7 * b + q;
+      if (!pen.state[idx]) continue;
+      penAt(f, q, ue, idx, phi, pp);
+      const double w = wq[q] * f.area;
+      r[0] += w * pp.pn;
+      r[1] += w * pp.t[0];
+      r[2] += w * pp.t[1];
+      r[3] += w;
+      if (pen.state[idx] == 2) r[4] += w;
+      r[5] = max(r[5], -pp.g);
+      r[6] += 1.;
+      if (pen.state[idx] == 2) r[7] += 1.;
+      r[8] = min(r[8], pp.pn);
+      r[9] = max(r[9], pp.pn);
+    }
+  }
+  if (r[6] == 0.) r[8] = r[9] = 0.;
+  for (int i = 0; i < 10; ++i) (*out)[i] = r[i];
+  return r[0];
 }
 
 // Add the volume and wall tangent at u into val (the pattern's values).
@@ -700,6 +1027,7 @@ void assembleTangent(const KN< double > &u, const double pw[2], int half, vector
     scatter(&model.dof[nd * k], nd, &ke[0][0], 34, half, val);
   }
   wallTangent(u, val, half, pw);
+  if (pen.on) contactTangent(u, val, half);
 }
 
 double yeohTangent(KN< double > *const &pu, Matrice_Creuse< double > *const &pK, KN< double > *const &loads) {
@@ -795,6 +1123,18 @@ double yeohSolver(KN< double > *const &mask, KN< long > *const &lparams, KN< dou
   direct.fallbacks = 0;
   direct.ready = true;
   return double(nnz);
+}
+
+// A new Dirichlet mask on the same pattern (the contact's active set, a pull's mount): the
+// analysis and the last factors stay, so the factors are those of the old mask's tangent until
+// the next yeohFactor; the caller factorises before it solves with the new mask.
+double yeohFix(KN< double > *const &mask) {
+  if (!direct.ready) refuse("yeohSolver must come before yeohFix.");
+  if (mask->N( ) != model.nU) refuse("the Dirichlet mask must hold one value per unknown.");
+  direct.fixed.clear( );
+  for (long i = 0; i < model.nU; ++i)
+    if ((*mask)[i] != 0) direct.fixed.push_back(int(i));
+  return double(direct.fixed.size( ));
 }
 
 double yeohAssemble(KN< double > *const &pu, KN< double > *const &loads) {
@@ -956,6 +1296,12 @@ static void Load_Init( ) {
                                 KN< double > *, KN< double > * >(yeohSetup));
   Global.Add("yeohMinJ", "(", new OneOperator1_< double, KN< double > * >(yeohMinJ));
   Global.Add("yeohWalls", "(", new OneOperator2_< double, const Mesh3 *, KN< long > * >(yeohWalls));
+  Global.Add("yeohWet", "(", new OneOperator1_< double, KN< double > * >(yeohWet));
+  Global.Add("yeohContact", "(", new OneOperator1_< double, KN< double > * >(yeohContact));
+  Global.Add("yeohContactCommit", "(", new OneOperator1_< double, KN< double > * >(yeohContactCommit));
+  Global.Add("yeohContactState", "(", new OneOperator2_< double, KN< double > *, KN< double > * >(yeohContactState));
+  Global.Add("yeohContactUpdate", "(", new OneOperator1_< double, KN< double > * >(yeohContactUpdate));
+  Global.Add("yeohContactKeep", "(", new OneOperator1_< double, long >(yeohContactKeep));
   Global.Add("yeohResidual", "(",
              new OneOperator3_< double, KN< double > *, KN< double > *, KN< double > * >(yeohResidual));
   Global.Add("yeohTangent", "(",
@@ -966,6 +1312,7 @@ static void Load_Init( ) {
   Global.Add("yeohState", "(", new OneOperator2_< double, KN< double > *, KN< double > * >(yeohState));
   Global.Add("yeohSolver", "(",
              new OneOperator3_< double, KN< double > *, KN< long > *, KN< double > * >(yeohSolver));
+  Global.Add("yeohFix", "(", new OneOperator1_< double, KN< double > * >(yeohFix));
   Global.Add("yeohAssemble", "(", new OneOperator2_< double, KN< double > *, KN< double > * >(yeohAssemble));
   Global.Add("yeohFactor", "(", new OneOperator1_< double, KN< double > * >(yeohFactor));
   Global.Add("yeohSolve", "(", new OneOperator2_< double, KN< double > *, KN< double > * >(yeohSolve));

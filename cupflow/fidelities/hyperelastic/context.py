@@ -9,7 +9,7 @@ from dataclasses import asdict
 from typing import Any
 
 from cupflow.errors import RenderError
-from cupflow.fidelities.hyperelastic.options import DEFAULT_KRYLOV, GAS_MODES, NewtonOptions
+from cupflow.fidelities.hyperelastic.options import DEFAULT_KRYLOV, GAS_MODES, ContactOptions, NewtonOptions, PullPath
 from cupflow.freefem import render
 from cupflow.freefem.render import RESULT_FILE
 from cupflow.model.labels import SURFACES
@@ -166,6 +166,9 @@ def hyperelastic_context(
     write_vtu: bool = False,
     mesh_file: str = render.MESH_FILE,
     result_file: str = RESULT_FILE,
+    contact: ContactOptions | None = None,
+    pull: PullPath | None = None,
+    chamber_pressure: float = 0.0,
 ) -> dict[str, Any]:
     """The values of ``hyperelastic.edp``, each checked here and printed through a filter.
 
@@ -180,6 +183,9 @@ def hyperelastic_context(
     probes_l = _checked_probes(probes)
     eps_l = [positive("fd_eps", e) for e in fd_eps]
     owned, krylov = _owned_krylov(options, how, solver)
+    render.num(chamber_pressure)
+    if chamber_pressure != 0.0 and gas != "none":
+        raise RenderError(f"a chamber pressure held at {chamber_pressure!r} kPa needs gas mode 'none' (got {gas!r}).")
     ctx: dict[str, Any] = {
         "mesh_file": render.fname(mesh_file, quote=False),
         "result_file": render.fname(result_file, quote=False),
@@ -209,8 +215,47 @@ def hyperelastic_context(
         **_solver_values(options, how, gas, owned, krylov),
         **_tables(),
         **render.substrate_context(slab_factor),
+        "chamber_pressure": float(chamber_pressure),
+        **_contact_values(contact, pull, krylov),
     }
     return ctx
+
+
+def _contact_values(contact: ContactOptions | None, pull: PullPath | None, krylov: int) -> dict[str, Any]:
+    """The values of contact.idp and pull.idp: a pull always has contact at its base."""
+    if pull is not None and contact is None:
+        contact = ContactOptions()
+    if contact is None:
+        return {"contact": False, "pull": False}
+    contact.check()
+    if not krylov:
+        raise RenderError(
+            "contact at the base needs Newton-Krylov with the tangent kept in the plugin (cupflow_mumps's solvers)."
+        )
+    out: dict[str, Any] = {
+        "contact": True,
+        "pull": pull is not None,
+        "free": SURFACES["free"],
+        "mu": float(contact.mu),
+        "contact_kn": float(contact.kn),
+        "contact_kt": float(contact.kt),
+        "contact_iterations": contact.iterations,
+        "contact_nodes": bool(contact.write_nodes),
+        "actuation_friction": bool(contact.actuation_friction),
+    }
+    if pull is not None:
+        pull.check()
+        out.update(
+            pull_dir=[float(c) for c in pull.direction],
+            mount_held=list(pull.held),
+            pull_max=float(pull.max_mm),
+            pull_step=float(pull.step_mm),
+            pull_step_min=float(pull.step_min_mm),
+            pull_step_max=float(pull.step_max_mm),
+            pull_tol=float(pull.tol_mm),
+            pull_budget=pull.budget,
+        )
+    return out
 
 
 def render_hyperelastic(templates: str | os.PathLike[str] | None = None, **kwargs: Any) -> str:

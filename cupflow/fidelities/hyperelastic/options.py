@@ -163,3 +163,83 @@ KRYLOV_FORCINGS = ("fixed", "ew")
 
 
 TANGENT_STORAGES = ("plugin", "freefem")
+
+
+#: The friction coefficient of the cup's lip on the substrate when none is given: a middle value
+#: of what silicone elastomers show on wet soft tissue and on smooth rigid surfaces (about 0.25
+#: to above 0.75; docs/model.md, "Contact, seal and pull-off").  It is not a measurement of a
+#: cup on tissue: a user with one passes it with ``--mu``.
+DEFAULT_MU = 0.5
+
+
+def _check_number(name: str, v: object, *, low: float, strict: bool = True) -> None:
+    number = isinstance(v, (int, float)) and not isinstance(v, bool)
+    if not (number and math.isfinite(v) and (v > low if strict else v >= low)):  # type: ignore[arg-type, operator]
+        raise RenderError(f"{name} = {v!r} must be a number {'above' if strict else 'at least'} {low:g}.")
+
+
+@dataclass(frozen=True)
+class ContactOptions:
+    """The base on the rigid plane z = 0: penalty contact at the base faces' quadrature points
+    (cupflow_yeoh) and Coulomb friction."""
+
+    mu: float = DEFAULT_MU
+    # the plane's pressure per mm of penetration and a sticking point's tangential spring, as
+    # factors of E / h (E = 6 C1, h the base faces' mean square root of area): 100 makes the
+    # penalty a hundred times as stiff as a typical base element; a 1 kPa contact pressure
+    # penetrates h/10000 (E is 102 kPa)
+    kn: float = 100.0
+    kt: float = 100.0
+    iterations: int = 30  # Newton solves per step while the gas's wet faces keep changing
+    write_nodes: bool = False  # each base node's gap in the result file (verification)
+    # Coulomb's slip during the actuation too; False: the lip sticks while the channel is
+    # inflated (the attachment model's assumption, A unchanged; with the top free, a lip that
+    # slid everywhere would leave the cup free to drift), and friction starts with the pull
+    actuation_friction: bool = False
+
+    def check(self) -> None:
+        _check_number("friction coefficient mu", self.mu, low=0.0, strict=False)
+        _check_number("contact stiffness kn", self.kn, low=0.0)
+        _check_number("contact stiffness kt", self.kt, low=0.0)
+        if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) or not 1 <= self.iterations <= 200:
+            raise RenderError(f"contact iterations = {self.iterations!r} must be an integer from 1 to 200.")
+
+
+@dataclass(frozen=True)
+class PullPath:
+    """How a pull moves the mount (the top plane, held rigid) from the actuated state: along
+    ``direction`` (a unit vector) up to ``max_mm``, in steps from ``step_mm`` (halved on a
+    failure down to ``step_min_mm``, grown by 1.5 after an easy step up to ``step_max_mm``);
+    the detachment is bracketed to ``tol_mm``.  ``held``: which components of the mount's
+    motion are prescribed (all three for a tool's rigid mount)."""
+
+    direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    max_mm: float = 5.0
+    step_mm: float = 0.1
+    step_min_mm: float = 1e-3
+    step_max_mm: float = 0.5
+    tol_mm: float = 0.01
+    budget: int = 200
+    held: tuple[bool, bool, bool] = (True, True, True)
+
+    def check(self) -> None:
+        d = self.direction
+        if len(d) != 3:
+            raise RenderError(f"pull direction {d!r} must have three components.")
+        for c in d:
+            _check_number("pull direction component", c, low=-math.inf)
+        if abs(math.hypot(*d) - 1.0) > 1e-9:
+            raise RenderError(f"pull direction {d!r} must be a unit vector.")
+        for name in ("max_mm", "step_mm", "step_min_mm", "step_max_mm", "tol_mm"):
+            _check_number(f"pull {name}", getattr(self, name), low=0.0)
+        if not self.step_min_mm <= self.step_mm <= self.step_max_mm:
+            raise RenderError(
+                f"pull steps need step_min_mm <= step_mm <= step_max_mm (got {self.step_min_mm!r}, "
+                f"{self.step_mm!r}, {self.step_max_mm!r})."
+            )
+        if isinstance(self.budget, bool) or not isinstance(self.budget, int) or not 1 <= self.budget <= 10000:
+            raise RenderError(f"pull budget = {self.budget!r} must be an integer from 1 to 10000.")
+        if len(self.held) != 3 or not all(isinstance(h, bool) for h in self.held) or not any(self.held):
+            raise RenderError(f"pull held = {self.held!r} must be three booleans, at least one True.")
+        if any(c != 0.0 and not h for c, h in zip(d, self.held, strict=True)):
+            raise RenderError(f"the pull direction {d!r} moves a component the mount does not hold ({self.held!r}).")

@@ -28,6 +28,7 @@ REASONS = {
     "limit_point": "a limit point: the channel's compliance grew without bound (it balloons) and no larger load "
     "has a nearby equilibrium",
     "not_reached": "an earlier load was not reached",
+    "contact": "the contact's active set did not settle (nodes kept opening and closing) even with the smallest step",
 }
 
 
@@ -44,6 +45,20 @@ class RunRecord:
     fdcheck: list[tuple[float, float, float, float]] = field(default_factory=list)
     linear: dict[str, float] = field(default_factory=dict)
     timing: dict[str, float] = field(default_factory=dict)
+    # contact and pull (pull.idp): the base's and the mount's counts, each converged pull step,
+    # each tried step, each pass of the active set, and how the pull ended
+    contact: dict[str, Any] = field(default_factory=dict)
+    mount: dict[str, Any] = field(default_factory=dict)
+    pull: list[dict[str, Any]] = field(default_factory=list)
+    pull_steps: list[tuple[float, float, str, int]] = field(default_factory=list)
+    contact_passes: list[tuple[int, float, int, int, int, int, float, int]] = field(default_factory=list)
+    pull_end: dict[str, Any] = field(default_factory=dict)
+    pull_detach: list[dict[str, Any]] = field(default_factory=list)  # each state found detached while bracketing
+    # "contact_load" (per load) and "contact_pull" (per pull step) resultants; "contact_node" rows:
+    # (record index, node, x, y, uz, touching)
+    contact_loads: dict[int, dict[str, Any]] = field(default_factory=dict)
+    contact_pull: dict[int, dict[str, Any]] = field(default_factory=dict)
+    contact_nodes: list[tuple[float, ...]] = field(default_factory=list)
     done: bool = False
 
     def residual_history(self, load_index: int | None = None) -> list[list[float]]:
@@ -116,6 +131,27 @@ def parse_result(path: str | os.PathLike[str]) -> RunRecord:
                 rec.linear = {k: float(v) for k, v in _pairs(tok[1:]).items()}
             elif kind == "timing":
                 rec.timing = {k: float(v) for k, v in _pairs(tok[1:]).items()}
+            elif kind == "pull":
+                d = _pairs(tok[2:])
+                d["index"] = int(tok[1])
+                rec.pull.append(d)
+            elif kind == "pull_step":
+                rec.pull_steps.append((_float(tok[1]), _float(tok[2]), tok[3], int(tok[4])))
+            elif kind == "contact_pass":
+                a = tok[1:]
+                rec.contact_passes.append(
+                    (int(a[0]), _float(a[1]), int(a[2]), int(a[3]), int(a[4]), int(a[5]), _float(a[6]), int(a[7]))
+                )
+            elif kind == "pull_detach":
+                rec.pull_detach.append(_pairs(tok[1:]))
+            elif kind == "pull_end":
+                rec.pull_end = _pairs(tok[1:])
+            elif kind in ("contact_load", "contact_pull"):
+                getattr(rec, kind.replace("contact_load", "contact_loads"))[int(tok[1])] = _pairs(tok[2:])
+            elif kind == "contact_node":
+                rec.contact_nodes.append(tuple(_float(t) for t in tok[1:]))
+            elif kind in ("contact", "mount"):
+                setattr(rec, kind, _pairs(tok[1:]))
             elif kind == "status":
                 rec.done = len(tok) > 1 and tok[1] == "done"
             else:

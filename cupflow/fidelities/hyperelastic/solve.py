@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING, Any
 
 from cupflow.errors import MeshError, SolveError
 from cupflow.fidelities.hyperelastic.context import positive, render_hyperelastic
-from cupflow.fidelities.hyperelastic.options import SOLVER_COUNTS, NewtonOptions
+from cupflow.fidelities.hyperelastic.options import SOLVER_COUNTS, ContactOptions, NewtonOptions, PullPath
 from cupflow.fidelities.hyperelastic.parse import RunRecord, load_results, parse_result
 from cupflow.freefem import plugin, render, tools
 from cupflow.freefem.render import RESULT_FILE
@@ -76,6 +76,9 @@ def solve_hyperelastic_mesh(
     fd_check: bool = False,
     templates: str | os.PathLike[str] | None = None,
     slab_factor: float = 1.0,
+    contact: ContactOptions | None = None,
+    pull: PullPath | None = None,
+    chamber_pressure: float = 0.0,
 ) -> SolveReport:
     """Solve a labelled ASCII MSH 2.2 mesh at each load (kPa, ascending) in one FreeFEM run.
 
@@ -85,7 +88,10 @@ def solve_hyperelastic_mesh(
     A FreeFEM crash or a missing result raises :class:`SolveError`; a load that
     is not reached is a failed LoadResult with its reason.  A mesh with a
     ``slab`` region (soft substrate) has that region's moduli scaled by
-    ``slab_factor`` and reports ``lift_mm`` per load.
+    ``slab_factor`` and reports ``lift_mm`` per load.  ``contact`` puts the base in
+    unilateral contact with the rigid plane z = 0 instead of bonding it; ``pull`` then moves
+    the top plane from the state at the last load (``report.record.pull``);
+    ``chamber_pressure`` (kPa, gas ``"none"`` only) holds the chamber's walls at that gauge pressure.
     """
     from cupflow.freefem.runner import Workdir, run_freefem
 
@@ -111,6 +117,9 @@ def solve_hyperelastic_mesh(
         linear_check=linear_check,
         fd_check=fd_check,
         write_vtu=keep_vtu,
+        contact=contact,
+        pull=pull,
+        chamber_pressure=chamber_pressure,
     )
     report = SolveReport(results=[])
     if options.assembly == "compiled":
@@ -246,6 +255,8 @@ def _run_mesh(
     timeout: float | None,
     t0: float,
     options: NewtonOptions = NewtonOptions(),
+    contact: ContactOptions | None = None,
+    pull: PullPath | None = None,
 ) -> SolveReport:
     """One FreeFEM run on the mesh in ``wd``, with the mesh's facts; ``keep`` gets its files."""
     try:
@@ -261,6 +272,8 @@ def _run_mesh(
             templates=templates,
             slab_factor=substrate.slab_factor,
             options=options,
+            contact=contact,
+            pull=pull,
         )
     finally:
         if keep is not None:
@@ -360,3 +373,56 @@ def _rim_fallback(
         report.peak_memory_MB = max(report.peak_memory_MB or 0.0, second.peak_memory_MB)
     report.timings["total_s"] = time.perf_counter() - t0
     return report
+
+
+def run_pull(
+    design: Design,
+    substrate: Substrate,
+    load: float,
+    fidelity: Fidelity,
+    wd: Path,
+    info: MeshInfo,
+    *,
+    contact: ContactOptions,
+    pull: PullPath,
+    keep: str | os.PathLike[str] | None,
+    templates: str | os.PathLike[str] | None,
+    timeout: float | None,
+    t0: float,
+) -> SolveReport:
+    """Actuate the design on the mesh in ``wd`` to ``load`` with its base in contact, then pull
+    (``report.record.pull``).  An actuation a folding rim stops (:data:`FOLD_CODES`) is run
+    again, pull and all, on the coarser rim of ``fidelity.rim_fallback``."""
+    # the friction's tangent is unsymmetric (cupflow_yeoh, contactTangent): the full matrix
+    options = replace(NewtonOptions(), symmetric=False)
+    report = _run_mesh(
+        design, substrate, [load], fidelity, wd, info, keep, templates, timeout, t0, options, contact=contact, pull=pull
+    )
+    first = report.results[0]
+    if first.ok or fidelity.rim_fallback is None or first.extras.get("reason_code") not in FOLD_CODES:
+        return report
+    rim = float(fidelity.rim_fallback)
+    fid = replace(fidelity, rim_size=rim, rim_fallback=None)
+    sub = wd / FALLBACK_DIR
+    sub.mkdir(exist_ok=True)
+    keep_sub = Path(keep) / FALLBACK_DIR if keep is not None else None
+    info2 = build_mesh(design, substrate, fid, sub / render.MESH_FILE)
+    second = _run_mesh(
+        design,
+        substrate,
+        [load],
+        fid,
+        sub,
+        info2,
+        keep_sub,
+        templates,
+        timeout,
+        t0,
+        options,
+        contact=contact,
+        pull=pull,
+    )
+    second.results[0].extras["rim_fallback"] = {"rim_size_mm": rim, "first_reason": first.reason}
+    second.timings["mesh_s"] += report.timings.get("mesh_s", 0.0)
+    second.timings["freefem_s"] += report.timings.get("freefem_s", 0.0)
+    return second
