@@ -1,0 +1,162 @@
+"""Contact of the base with the rigid plane, and pulls, on real FreeFEM solves of small meshes.
+
+Each check has a closed form or an independent calculation: a laterally free block pressed
+by a uniform pressure carries it uniformly on the plane; a rubber column pulled out of a rigid
+cylinder over a gas layer follows Boyle's law; a pressed block sheared sticks until its
+tangential force reaches mu times its normal force; a ring held down by a chamber at a fixed
+suction carries, with the mount, exactly that suction's force.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from cupflow.fidelities.hyperelastic.options import ContactOptions, NewtonOptions, PullPath
+from cupflow.fidelities.hyperelastic.solve import solve_hyperelastic_mesh
+from cupflow.mesh.blocks import build_block_mesh, build_piston_mesh, build_ring_mesh
+from cupflow.model.fidelity import Fidelity
+from cupflow.model.material import P0_KPA, Material
+
+pytestmark = pytest.mark.freefem
+
+FULL = NewtonOptions(symmetric=False)  # a pull's friction tangent is unsymmetric
+
+
+def _fid(h: float) -> Fidelity:
+    return Fidelity(name="hyperelastic", mesh_size=h)
+
+
+def test_a_pressed_block_carries_its_pressure_uniformly_on_the_plane(tmp_path):
+    """A quarter block, free laterally, frictionless on the plane, pressed by p on its top: a
+    uniform uniaxial state.  Every base node penetrates alike (the contact pressure is uniform)
+    and the plane's resultant is p times the deformed top area."""
+    msh = tmp_path / "block.msh"
+    build_block_mesh(msh, side=10.0, height=10.0, h=2.5, quarter=True)
+    loads = [1.0, 2.0]
+    rep = solve_hyperelastic_mesh(
+        msh,
+        loads,
+        V0=1.0,
+        area=25.0,
+        workdir=tmp_path,
+        fidelity=_fid(2.5),
+        gas="none",
+        probes=[(5.0, 5.0, 10.0)],
+        contact=ContactOptions(mu=0.0, write_nodes=True, actuation_friction=True),
+    )
+    rec = rep.record
+    assert all(r.ok for r in rep.results)
+    for li, p in enumerate(loads):
+        assert all(row[5] == 1 for row in rec.contact_nodes if row[0] == li)  # every node touches
+        c = rec.contact_loads[li]
+        ux, uy, _ = rec.probes[li][0]
+        top = (5.0 + ux) * (5.0 + uy)  # the top's deformed area (laterally uniform stretch)
+        assert c["normal"] == pytest.approx(p * top, rel=1e-6)
+        # the same pressure at every point of the base: the resultant over the undeformed base
+        assert c["p_min"] == pytest.approx(c["p_max"], rel=1e-6)
+        assert c["p_max"] == pytest.approx(c["normal"] / 25.0, rel=1e-6)
+        assert abs(c["tangential_x"]) < 1e-9 * p * top
+
+
+def _piston_closed_form(delta: float, side: float, height: float, gap: float, material: Material) -> float:
+    """The suction (kPa) of a rubber column pulled by ``delta`` out of a rigid frictionless
+    cylinder over a gas layer ``gap`` thick: Boyle's law on dV = A (delta - H s / M), the column
+    in uniaxial strain with the confined modulus M = K + 4/3 mu (small strain)."""
+    area = side * side
+    v0 = area * gap
+    m = material.kappa + 4.0 / 3.0 * material.mu
+    s = 0.0
+    for _ in range(200):
+        dv = area * (delta - height * s / m)
+        s = P0_KPA * (1.0 - v0 / (v0 + dv))
+    return s
+
+
+def test_a_column_pulled_out_of_a_rigid_cylinder_follows_boyles_law(tmp_path):
+    msh = tmp_path / "piston.msh"
+    side, height, gap = 10.0, 10.0, 2.0
+    build_piston_mesh(msh, side=side, height=height, gap=gap, h=2.5)
+    material = Material(nu=0.499)
+    rep = solve_hyperelastic_mesh(
+        msh,
+        [1.0],
+        V0=side * side * gap,
+        area=side * side,
+        workdir=tmp_path,
+        fidelity=_fid(2.5),
+        material=material,
+        options=FULL,
+        pull=PullPath(max_mm=0.5, step_mm=0.1, step_max_mm=0.2),
+    )
+    rec = rep.record
+    assert rec.pull_end["reason"] == "max_displacement"
+    assert rec.pull[-1]["s"] == pytest.approx(0.5)
+    for row in rec.pull[1:]:
+        suction = -row["dP"]
+        assert row["force"] == pytest.approx(suction * side * side, rel=1e-6)  # the mount carries the gas
+        assert suction == pytest.approx(_piston_closed_form(row["s"], side, height, gap, material), rel=5e-3)
+
+
+def test_a_pressed_block_sheared_sticks_until_mu_times_its_normal_force(tmp_path):
+    """Pressed by p on its top, its mount moved sideways (the normal direction left free): the
+    tangential force stays below mu N while any of the base sticks, and the lip slides near mu N."""
+    msh = tmp_path / "block.msh"
+    build_block_mesh(msh, side=10.0, height=5.0, h=2.5)
+    mu = 0.4
+    rep = solve_hyperelastic_mesh(
+        msh,
+        [2.0],
+        V0=1.0,
+        area=100.0,
+        workdir=tmp_path,
+        fidelity=_fid(2.5),
+        gas="none",
+        options=FULL,
+        contact=ContactOptions(mu=mu),
+        pull=PullPath(direction=(1.0, 0.0, 0.0), held=(True, True, False), max_mm=2.0, step_mm=0.05, step_max_mm=0.2),
+    )
+    rec = rep.record
+    assert rec.pull_end["reason"] == "sliding"
+    forces = [row["force"] for row in rec.pull]
+    assert forces[0] == pytest.approx(0.0, abs=1e-9) and forces[-1] > 0.5 * mu * rec.pull[-1]["normal"]
+    for row in rec.pull:
+        assert row["force"] <= mu * row["normal"] * (1 + 1e-6)
+    # at gross sliding the force is mu N but for the slipping points' directions, some of which
+    # still carry the press's radial expansion (0.94 mu N on this mesh)
+    slid = rec.pull_detach[-1]
+    assert slid["reason"] == "sliding"
+    assert 0.9 * mu * slid["normal"] < slid["force"] <= mu * slid["normal"] * (1 + 1e-6)
+
+
+def test_a_ring_held_by_a_fixed_suction_shares_it_with_the_mount(tmp_path):
+    """Hard case: a pull that unloads the lip to a thin ring.  A ring on the plane, its chamber
+    held at a fixed suction s, pulled off: at every converged state the mount and the plane
+    together carry s times the chamber's opening (its walls' resultant), the walk ends at the seal
+    opening or with a named reason, and the mount never carries more than s A."""
+    msh = tmp_path / "ring.msh"
+    inner = 5.0
+    build_ring_mesh(msh, outer=8.0, inner=inner, height=6.0, cavity_height=2.0, h=1.5)
+    suction = 2.0
+    area = math.pi * inner**2
+    rep = solve_hyperelastic_mesh(
+        msh,
+        [1.0],
+        V0=area * 2.0,
+        area=area,
+        workdir=tmp_path,
+        fidelity=_fid(1.5),
+        gas="none",
+        chamber_pressure=-suction,
+        options=FULL,
+        contact=ContactOptions(mu=10.0, kn=10.0, kt=10.0),
+        pull=PullPath(max_mm=1.0, step_mm=0.01, step_max_mm=0.05, tol_mm=1e-3),
+    )
+    rec = rep.record
+    assert rec.pull_end["reason"] in {"seal_open", "diverged", "inversion", "maxit", "contact"}
+    held = suction * area
+    for row in rec.pull:
+        assert row["force"] + row["normal"] == pytest.approx(held, rel=3e-2)
+        assert row["force"] <= held
+    assert max(row["force"] for row in rec.pull) > 0.9 * held
