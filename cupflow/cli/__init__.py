@@ -45,7 +45,7 @@ def main() -> None:
 
 
 def _register() -> None:
-    for mod in ("designs", "solve", "envelope", "doctor", "sweep", "results", "plots", "study"):
+    for mod in ("designs", "solve", "envelope", "pull", "doctor", "sweep", "results", "plots", "study"):
         try:
             __import__(f"cupflow.cli.{mod}")
         except ModuleNotFoundError as err:

@@ -1,0 +1,123 @@
+"""``cupflow pull``: actuate a design, then pull its mount off or sideways until it lets go."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+from cupflow.cli import main
+from cupflow.cli.common import (
+    EXIT_FAILED_CASES,
+    design_from_options,
+    design_options,
+    fidelity_from_options,
+    fidelity_options,
+    friendly,
+    substrate_from_options,
+    substrate_options,
+)
+from cupflow.fidelities.hyperelastic.options import DEFAULT_MU
+from cupflow.model.loads import MAX_LOAD_KPA
+from cupflow.scenarios.pull import DEFAULT_MAX_MM, DEFAULT_STEP_MM, DIRECTIONS, Pull, plot_pull, pull
+
+_DESIGN = ("R", "W", "H1", "H2", "H3", "H4", "N", "A", "L")
+
+
+@main.command(name="pull")
+@design_options
+@click.option(
+    "--load", type=float, default=MAX_LOAD_KPA, show_default=True, help="Actuation load in kPa before the pull."
+)
+@click.option(
+    "--direction",
+    type=click.Choice(sorted(DIRECTIONS)),
+    default="normal",
+    show_default=True,
+    help="normal: straight off the substrate (+z); shear: along the chamber's major axis (+x).",
+)
+@click.option(
+    "--mu",
+    type=float,
+    default=DEFAULT_MU,
+    show_default=True,
+    help="Coulomb friction coefficient of the lip on the substrate (docs/model.md, 'Contact, seal and pull-off').",
+)
+@click.option(
+    "--max-pull", type=float, default=DEFAULT_MAX_MM, show_default=True, help="Largest mount displacement in mm."
+)
+@click.option("--step", type=float, default=DEFAULT_STEP_MM, show_default=True, help="First displacement step in mm.")
+@fidelity_options
+@substrate_options
+@click.option(
+    "--json", "as_json", is_flag=True, help="Print one JSON object: max_force_N, detached_at_mm, reason, curve."
+)
+@click.option(
+    "--plot",
+    "plot_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Draw the force against the displacement to this file (PNG, SVG or PDF by the suffix), the detachment marked.",
+)
+@click.option("--dpi", type=click.IntRange(min=50, max=1200), default=150, show_default=True, help="PNG resolution.")
+@click.option("--timeout", type=float, default=None, help="Give up on FreeFEM after this many seconds.")
+@friendly
+def pull_command(  # type: ignore[no-untyped-def]
+    preset_name, load, direction, mu, max_pull, step, as_json, plot_path, dpi, timeout, **options
+) -> None:
+    """Actuate a design to --load, then pull its mount until the cup lets go.
+
+    The base rests on the substrate in unilateral contact with Coulomb friction
+    (--mu).  After the actuation the top (the tool's mount) is held rigid and
+    moved along --direction in controlled steps; the walk stops at detachment:
+    the seal opening (a gap from the chamber to the outside) or the lip sliding
+    as a whole.  The hyperelastic fidelity, rigid substrate.
+
+    \b
+    Example:
+        cupflow pull --preset design1 --load 16 --direction normal --plot pull.png
+        cupflow pull --preset design1 --direction shear --mu 0.8 --json
+    """
+    design = design_from_options(preset_name, {k: options.pop(k) for k in _DESIGN})
+    sub = substrate_from_options(options)
+    fid = fidelity_from_options(options, sub)
+    result = pull(design, sub, load, direction, mu=mu, fidelity=fid, max_mm=max_pull, step_mm=step, timeout=timeout)
+    label = {"design": design.label(), "fidelity": fid.name, "mesh": fid.mesh_label()}
+    if as_json:
+        click.echo(json.dumps({**label, **result.to_json()}, indent=2))
+    else:
+        _echo(design.label(), fid.describe(), result)
+    if plot_path is not None:
+        title = f"{design.label()}: {direction} pull at {load:g} kPa, mu {mu:g}, {sub.kind} substrate\n{fid.describe()}"
+        out = plot_pull(result, title, plot_path, dpi=dpi)
+        if not as_json:
+            click.echo(f"figure: {out}")
+    if not result.detached and result.reason != "max_displacement":
+        click.echo(f"Error: the pull stopped before detachment: {result.reason_text}", err=True)
+        click.get_current_context().exit(EXIT_FAILED_CASES)
+
+
+def _echo(label: str, fid_text: str, r: Pull) -> None:
+    click.echo(
+        f"{label}, {r.direction} pull at {r.load_kPa:g} kPa on the {r.substrate} substrate, mu {r.mu:g}: {fid_text}"
+    )
+    a = r.attached
+    if not a.ok:
+        click.echo(f"actuation failed: {a.reason}")
+        return
+    click.echo(f"attached: F {a.F_N:.5g} N, dP {a.dP_kPa:.5g} kPa (base in contact)")
+    click.echo(f"{'mm':>8} {'force N':>10} {'dP kPa':>10} {'contact mm^2':>13} {'slipping mm^2':>14}")
+    for p in r.curve:
+        click.echo(
+            f"{p.displacement_mm:8.4g} {p.force_N:10.5g} {p.dP_kPa:10.5g} {p.contact_area_mm2:13.4g} "
+            f"{p.slip_area_mm2:14.4g}"
+        )
+    if r.max_force_N is not None:
+        click.echo(f"largest force resisted: {r.max_force_N:.4g} N")
+    if r.detached:
+        where = f" at ({r.where[0]:.2f}, {r.where[1]:.2f}) mm on the chamber's rim" if r.where else ""
+        click.echo(
+            f"detached between {r.curve[-1].displacement_mm:.4g} and {r.detached_at_mm:.4g} mm{where}: {r.reason_text}"
+        )
+    else:
+        click.echo(f"not detached: {r.reason_text}")

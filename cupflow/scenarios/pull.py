@@ -1,0 +1,305 @@
+"""Pull-off: how hard the tool can pull on an attached cup, straight off the substrate or
+sideways, before the cup lets go.
+
+The cup's base rests on the rigid plane in unilateral contact with Coulomb friction (the
+hyperelastic fidelity's ``contact.idp``).  The channel is inflated to the load with the top
+free, as in the attachment solve; then the top plane (the tool's mount) is held rigid and moved
+along the pull's direction in controlled steps.  The chamber stays sealed, its gas following
+Boyle's law, while the lip's contact is a closed ring around it; the walk stops at detachment:
+when a gap runs from the chamber to the outside (``seal_open``), or when no node of the lip
+sticks any more (``sliding``).  The detachment is bracketed by halving the last step, and no
+state past it is reported.  docs/model.md, "Contact, seal and pull-off".
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from cupflow.errors import DesignError
+from cupflow.fidelities.hyperelastic.options import DEFAULT_MU, ContactOptions, PullPath
+from cupflow.fidelities.hyperelastic.solve import run_pull
+from cupflow.freefem import render
+from cupflow.freefem.runner import Workdir
+from cupflow.mesh import build_mesh
+from cupflow.model.design import Design, Substrate
+from cupflow.model.fidelity import Fidelity
+from cupflow.model.loads import check_loads
+from cupflow.model.result import LoadResult
+
+#: The pull's directions: straight off the substrate, or along the chamber's major axis x.
+DIRECTIONS: dict[str, tuple[float, float, float]] = {"normal": (0.0, 0.0, 1.0), "shear": (1.0, 0.0, 0.0)}
+
+#: The mount's largest travel (mm) and first step (mm) when none is given.
+DEFAULT_MAX_MM = 5.0
+DEFAULT_STEP_MM = 0.1
+
+#: How a pull can end, in words (the script's codes; a Newton failure's codes are
+#: cupflow.fidelities.hyperelastic.parse.REASONS).
+ENDINGS = {
+    "seal_open": "the seal opened: a gap runs from the chamber to the outside, the chamber vents",
+    "sliding": "the lip slides: no node of it sticks any more (Coulomb's limit everywhere)",
+    "max_displacement": "the mount reached the largest displacement asked for, still attached",
+    "step_budget": "the budget of pull steps ran out, still attached",
+    "not_actuated": "the actuation did not reach the load",
+}
+
+#: Endings that are a detachment.
+DETACHED = frozenset({"seal_open", "sliding"})
+
+
+@dataclass
+class PullPoint:
+    """One converged, sealed state of the pull.  Forces in N (the mount's force on the cup
+    along the direction, the base's normal resultant), areas in mm^2 (undeformed)."""
+
+    displacement_mm: float
+    force_N: float
+    dP_kPa: float
+    dV_mm3: float
+    contact_area_mm2: float
+    slip_area_mm2: float
+    normal_N: float
+    open_nodes: int
+    touching_nodes: int
+    wet_faces: int
+    sealed: bool = True
+
+
+@dataclass
+class Pull:
+    """A pull of one design: the actuated state, the curve, and how it ended."""
+
+    direction: str
+    load_kPa: float
+    mu: float
+    substrate: str
+    attached: LoadResult
+    curve: list[PullPoint]
+    reason: str
+    detached_at_mm: float | None
+    where: tuple[float, float] | None
+    slip_demand: float | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    mesh: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def detached(self) -> bool:
+        return self.reason in DETACHED
+
+    @property
+    def max_force_N(self) -> float | None:
+        """The largest force the cup resisted over the converged curve; None without one."""
+        return max((p.force_N for p in self.curve), default=None) if self.curve else None
+
+    @property
+    def reason_text(self) -> str:
+        from cupflow.fidelities.hyperelastic.parse import REASONS
+
+        return ENDINGS.get(self.reason) or REASONS.get(self.reason, self.reason)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "fidelity": "hyperelastic",
+            "direction": self.direction,
+            "load_kPa": self.load_kPa,
+            "mu": self.mu,
+            "substrate": self.substrate,
+            "attached": {
+                "status": self.attached.status,
+                "F_N": self.attached.F_N,
+                "dP_kPa": self.attached.dP_kPa,
+                "dV_mm3": self.attached.dV_mm3,
+                "reason": self.attached.reason,
+            },
+            "max_force_N": self.max_force_N,
+            "detached": self.detached,
+            "detached_at_mm": self.detached_at_mm,
+            "reason": self.reason,
+            "reason_text": self.reason_text,
+            "where_mm": list(self.where) if self.where else None,
+            "slip_demand": self.slip_demand,
+            "curve": [asdict(p) for p in self.curve],
+            "timings": self.timings,
+        }
+
+
+def check_direction(direction: str) -> tuple[float, float, float]:
+    if direction not in DIRECTIONS:
+        raise DesignError(f"pull direction {direction!r} is unknown; pick one of {', '.join(DIRECTIONS)}.")
+    return DIRECTIONS[direction]
+
+
+def pull(
+    design: Design,
+    substrate: Substrate,
+    load: float,
+    direction: str = "normal",
+    mu: float = DEFAULT_MU,
+    fidelity: Fidelity | None = None,
+    max_mm: float = DEFAULT_MAX_MM,
+    step_mm: float = DEFAULT_STEP_MM,
+    workdir: str | os.PathLike[str] | None = None,
+    keep: str | os.PathLike[str] | None = None,
+    templates: str | os.PathLike[str] | None = None,
+    timeout: float | None = None,
+) -> Pull:
+    """Actuate ``design`` to ``load`` (kPa) and pull its mount along ``direction`` until it
+    detaches or has moved ``max_mm``."""
+    vec = check_direction(direction)
+    if substrate.kind != "rigid":
+        raise DesignError(
+            f"pull on the {substrate.kind!r} substrate is not available: the contact is with the rigid "
+            "plane only (docs/model.md, 'Contact, seal and pull-off'); use --substrate rigid."
+        )
+    fidelity = (fidelity or Fidelity()).for_substrate(substrate.kind)
+    if fidelity.name != "hyperelastic":
+        raise DesignError(f"pull needs the hyperelastic fidelity (got {fidelity.name!r}).")
+    (p,) = check_loads([load])
+    for name, v in (("--max-pull", max_mm), ("--step", step_mm)):
+        render.num(v)
+        if not v > 0:
+            raise DesignError(f"{name} = {v!r} mm must be positive.")
+    if step_mm > max_mm:
+        raise DesignError(f"--step {step_mm!r} mm must not exceed --max-pull {max_mm!r} mm.")
+    if not (isinstance(mu, (int, float)) and math.isfinite(mu) and 0.0 <= mu <= 10.0):
+        raise DesignError(f"--mu {mu!r} must be a friction coefficient from 0 to 10.")
+    if mu == 0.0:
+        raise DesignError("--mu 0 leaves the pulled lip no grip at all; give a positive friction coefficient.")
+    contact = ContactOptions(mu=float(mu))
+    path = PullPath(
+        direction=vec,
+        max_mm=float(max_mm),
+        step_mm=float(step_mm),
+        step_max_mm=max(float(step_mm), 0.5),
+        tol_mm=min(0.01, float(step_mm) / 4),
+    )
+    t0 = time.perf_counter()
+    with Workdir(workdir) as wd:
+        info = build_mesh(design, substrate, fidelity, wd / render.MESH_FILE)
+        report = run_pull(
+            design,
+            substrate,
+            p,
+            fidelity,
+            wd,
+            info,
+            contact=contact,
+            pull=path,
+            keep=keep,
+            templates=templates,
+            timeout=timeout,
+            t0=t0,
+        )
+    return _from_record(report, direction, p, float(mu), substrate, design.A)
+
+
+def _from_record(report: Any, direction: str, load: float, mu: float, substrate: Substrate, area: float) -> Pull:
+    rec = report.record
+    attached = report.results[0]
+    curve = []
+    for d in rec.pull:
+        curve.append(
+            PullPoint(
+                displacement_mm=float(d["s"]),
+                force_N=float(d["force"]) / 1000.0,  # kPa mm^2 = mN
+                dP_kPa=float(d["dP"]),
+                dV_mm3=float(d["dV"]),
+                contact_area_mm2=float(d["area"]),
+                slip_area_mm2=float(d["slip_area"]),
+                normal_N=float(d["normal"]) / 1000.0,
+                open_nodes=int(d["open"]),
+                touching_nodes=int(d["touching"]),
+                wet_faces=int(d.get("wet", 0)),
+            )
+        )
+    end = rec.pull_end
+    reason = str(end.get("reason", "not_actuated"))
+    if not attached.ok:
+        reason = "not_actuated"
+    broken = end.get("broken_s")
+    detached_at = float(broken) if reason in DETACHED and isinstance(broken, float) and broken > 0 else None
+    where = None
+    if isinstance(end.get("gap_x"), float) and reason == "seal_open":
+        where = (float(end["gap_x"]), float(end["gap_y"]))
+    demand = rec.header.get("slip_demand")
+    demand = float(demand) if isinstance(demand, float) else None
+    return Pull(
+        direction=direction,
+        load_kPa=load,
+        mu=mu,
+        substrate=substrate.kind,
+        attached=attached,
+        curve=curve if attached.ok else [],
+        reason=reason,
+        detached_at_mm=detached_at,
+        where=where,
+        slip_demand=demand,
+        timings=dict(report.timings),
+        mesh=dict(report.mesh),
+    )
+
+
+def plot_pull(result: Pull, title: str, path: str, *, dpi: int = 150) -> str:
+    """The pull's force against the mount's displacement with the detachment marked; below it,
+    the suction -dP and the lip's contact area."""
+    from matplotlib.figure import Figure
+
+    from cupflow.analysis.plots import check_format, save
+
+    check_format(path)
+    fig = Figure(figsize=(6.4, 6.0), layout="constrained")
+    top, low = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
+    s = [p.displacement_mm for p in result.curve]
+    top.plot(s, [p.force_N for p in result.curve], "-o", color="#21468b", ms=3, lw=1.6, label="force on the mount")
+    if result.attached.ok and result.attached.F_N is not None:
+        top.axhline(
+            result.attached.F_N, color="0.45", ls=":", lw=1.2, label=f"attachment F {result.attached.F_N:.3g} N"
+        )
+    if result.max_force_N is not None:
+        k = max(range(len(s)), key=lambda i: result.curve[i].force_N)
+        top.plot(
+            [s[k]],
+            [result.max_force_N],
+            "D",
+            color="#b3541e",
+            ms=6,
+            zorder=5,
+            label=f"largest {result.max_force_N:.3g} N",
+        )
+    if result.detached_at_mm is not None:
+        top.axvline(
+            result.detached_at_mm,
+            color="#a50f15",
+            ls="--",
+            lw=1.2,
+            label=f"{result.reason.replace('_', ' ')} at {result.detached_at_mm:.3g} mm",
+        )
+    elif s:
+        top.plot(
+            [s[-1]],
+            [result.curve[-1].force_N],
+            "s",
+            color="0.3",
+            ms=6,
+            label=ENDINGS.get(result.reason, result.reason)[:40],
+        )
+    top.set_ylabel(f"{result.direction} force (N)")
+    top.axhline(0, color="0.6", lw=0.8)
+    top.grid(alpha=0.3)
+    top.legend(fontsize=8, loc="best")
+    top.set_title(title, fontsize=9)
+    low.plot(s, [-p.dP_kPa for p in result.curve], "-", color="#21468b", lw=1.4, label="suction -dP (kPa)")
+    low.set_ylabel("suction -dP (kPa)")
+    low.set_xlabel("mount displacement (mm)")
+    low.grid(alpha=0.3)
+    area = low.twinx()
+    area.plot(s, [p.contact_area_mm2 for p in result.curve], "--", color="#3a7d44", lw=1.4, label="contact area (mm^2)")
+    area.set_ylabel("lip contact area (mm^2)", color="#3a7d44")
+    if result.detached_at_mm is not None:
+        low.axvline(result.detached_at_mm, color="#a50f15", ls="--", lw=1.2)
+    low.set_xlim(left=0)
+    return str(save(top, path, dpi=dpi))

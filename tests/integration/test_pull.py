@@ -1,0 +1,33 @@
+"""``cupflow pull`` on a real FreeFEM run: design1 on a coarse uniform mesh, pulled off."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from cupflow.cli import main
+
+pytestmark = pytest.mark.freefem
+
+
+def test_design1_pulled_off_detaches_and_reports_no_state_past_it(tmp_path):
+    """Hard case: a pull to detachment.  The walk starts from the attached state (no force on the
+    mount, the attachment's suction), every point of the curve is sealed, the detachment comes
+    after the last of them, and the JSON carries what a user needs."""
+    fig = tmp_path / "pull.png"
+    args = ["pull", "--preset", "design1", "--mesh-size", "3", "--load", "9", "--mu", "10", "--step", "0.01"]
+    r = CliRunner().invoke(main, [*args, "--json", "--plot", str(fig)])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["fidelity"] == "hyperelastic" and doc["direction"] == "normal" and doc["mesh"] == "uniform 3 mm"
+    assert doc["reason"] in {"seal_open", "sliding"} and doc["detached"]
+    curve = doc["curve"]
+    assert curve and all(row["sealed"] for row in curve)
+    first = curve[0]
+    assert first["displacement_mm"] == 0.0 and abs(first["force_N"]) < 1e-9
+    assert first["dP_kPa"] == pytest.approx(doc["attached"]["dP_kPa"], rel=1e-9)  # the small-pull limit
+    assert doc["detached_at_mm"] > curve[-1]["displacement_mm"]
+    assert doc["max_force_N"] == max(row["force_N"] for row in curve)
+    assert fig.stat().st_size > 10_000
