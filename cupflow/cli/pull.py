@@ -92,7 +92,7 @@ def pull_command(  # type: ignore[no-untyped-def]
         out = plot_pull(result, title, plot_path, dpi=dpi)
         if not as_json:
             click.echo(f"figure: {out}")
-    if not result.detached and result.reason != "max_displacement":
+    if not result.detached and result.reason not in ("max_displacement", "not_attached"):
         click.echo(f"Error: the pull stopped before detachment: {result.reason_text}", err=True)
         click.get_current_context().exit(EXIT_FAILED_CASES)
 
@@ -104,6 +104,10 @@ def _echo(label: str, fid_text: str, r: Pull) -> None:
     a = r.attached
     if not a.ok:
         click.echo(f"actuation failed: {a.reason}")
+        return
+    if r.reason == "not_attached":
+        where = f" (the gap starts at ({r.where[0]:.2f}, {r.where[1]:.2f}) mm)" if r.where else ""
+        click.echo(f"not attached: {r.reason_text}{where}; dP {a.dP_kPa:.3g} kPa")
         return
     click.echo(f"attached: F {a.F_N:.5g} N, dP {a.dP_kPa:.5g} kPa (base in contact)")
     click.echo(f"{'mm':>8} {'force N':>10} {'dP kPa':>10} {'contact mm^2':>13} {'slipping mm^2':>14}")

@@ -45,6 +45,7 @@ ENDINGS = {
     "max_displacement": "the mount reached the largest displacement asked for, still attached",
     "step_budget": "the budget of pull steps ran out, still attached",
     "not_actuated": "the actuation did not reach the load",
+    "not_attached": "the cup is not attached when actuated: its seal is open (the chamber shrinks and lifts the lip)",
 }
 
 #: Endings that are a detachment.
@@ -223,7 +224,7 @@ def _from_record(report: Any, direction: str, load: float, mu: float, substrate:
     broken = end.get("broken_s")
     detached_at = float(broken) if reason in DETACHED and isinstance(broken, float) and broken > 0 else None
     where = None
-    if isinstance(end.get("gap_x"), float) and reason == "seal_open":
+    if isinstance(end.get("gap_x"), float) and reason in ("seal_open", "not_attached"):
         where = (float(end["gap_x"]), float(end["gap_y"]))
     demand = rec.header.get("slip_demand")
     demand = float(demand) if isinstance(demand, float) else None
