@@ -12,7 +12,7 @@ APT_PACKAGES := freefem++ libfreefem++ libfreefem++-dev libmumps-seq-dev libopen
 JOBS ?= $(shell nproc)
 OUT ?= results
 
-.PHONY: help install system-deps venv test test-all lint demo paper-sample paper-two-stage paper-best paper-check paper-rigid paper-soft envelopes figures benchmarks clean
+.PHONY: help install system-deps venv test test-all lint demo paper-sample paper-two-stage paper-best paper-check paper-rigid paper-soft envelopes pulls figures benchmarks clean
 
 help:  ## show this help
 	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 16
@@ -100,6 +100,10 @@ paper-soft:  ## the top 10 designs of paper-rigid on the soft substrate (the sam
 envelopes:  ## design1's ballooning envelope on both substrates (hyperelastic, uniform 2 mm), figures in docs/img
 	$(CUPFLOW) envelope --preset design1 --mesh-size 2 --plot docs/img/envelope_design1_rigid.png --dpi 110
 	$(CUPFLOW) envelope --preset design1 --mesh-size 2 --substrate soft --plot docs/img/envelope_design1_soft.png --dpi 110
+
+pulls:  ## design1 pulled off (normal) and sheared to 0.1 mm (hyperelastic, uniform 3 mm, 9 kPa, mu 10), figures in docs/img
+	$(CUPFLOW) pull --preset design1 --mesh-size 3 --load 9 --mu 10 --step 0.01 --direction normal --plot docs/img/pull_design1_normal.png --dpi 110
+	$(CUPFLOW) pull --preset design1 --mesh-size 3 --load 9 --mu 10 --step 0.01 --direction shear --max-pull 0.1 --plot docs/img/pull_design1_shear.png --dpi 110
 
 figures:  ## the plots of the stored studies
 	$(CUPFLOW) plot parallel $(OUT)/paper-rigid.h5 -o $(OUT)/paper-rigid-parallel.png
