@@ -13,7 +13,8 @@
 //   yeohWalls(Th, [channelLabel, chamberLabel]);    // the loaded walls
 //   yeohWalls(Th, [channel, chamber, base]);        // and the base's faces, dry until wetted
 //   yeohWet(w);                                     // base faces whose 3 vertices have w != 0 are
-//                                                   // chamber walls (the gas under a lifted lip)
+//                                                   // chamber walls (the gas under a lifted lip);
+//                                                   // their area
 //   yeohContact([kn, kt, mu, slip]);                // the base on the rigid plane z = 0 (penalty)
 //   yeohContactUpdate(u[]);                         // the contact's active set from the gaps (changes)
 //   yeohContactCommit(u[]);                         // a converged step: the friction's anchors
@@ -383,12 +384,12 @@ double yeohWalls(const Mesh3 *const &pTh, KN< long > *const &labels) {
 }
 
 // Wet (chamber wall, 1) the base faces whose three vertices have a nonzero flag, dry (-1) the
-// others; the number of wet faces.  The gas that enters a gap under a lifted lip loads its
+// others; the wet faces' area (undeformed, mm^2).  The gas that enters a gap under a lifted lip loads its
 // underside and counts in the chamber's volume (Boyle); the caller factorises again.
 double yeohWet(KN< double > *const &flags) {
   if (!model.walls) refuse("yeohWalls must come before yeohWet.");
   const KN< double > &w = *flags;
-  long wet = 0;
+  double wet = 0.;
   for (Model::Face &f : model.faces) {
     if (!f.base) continue;
     bool all = true;
@@ -397,9 +398,9 @@ double yeohWet(KN< double > *const &flags) {
       if (w[f.v[a]] == 0.) all = false;
     }
     f.which = all ? 1 : -1;
-    if (all) ++wet;
+    if (all) wet += f.area;
   }
-  return double(wet);
+  return wet;
 }
 
 const double *faceWeights( ) {
@@ -708,8 +709,9 @@ void wallTangent(const KN< double > &u, vector< double > &val, int half, const d
 // A point at rest on the plane starts sticking (a base resting on the plane is held from the
 // first iteration).  yeohContactUpdate opens a point whose gap is positive (it pulls on the
 // plane), closes an open point below the plane, and, with slip on, lets a point whose spring
-// force from its anchor exceeds mu pn slip along that force (and sticks it again below).  A point that changed flipLimit times since the last commit
-// stays touching (a point at the edge of a wet gap can cycle).  yeohContactCommit, at a
+// force from its anchor exceeds mu pn slip along that force (and sticks it again below).  A
+// point that changed flipLimit times since the last commit stays touching, though it never
+// pulls on the plane (a point at the edge of a wet gap can cycle).  yeohContactCommit, at a
 // converged step, moves the anchors (an open point's follows it, a slipping point's sits where
 // its force leaves it) and resets the counts.  Forces are the plane's on the body.
 struct Penalty {
@@ -748,6 +750,8 @@ void penAt(const Model::Face &f, int q, const double *ue, size_t idx, double phi
   pp.trial[1] = -pp.kt * (pp.u[1] - an[1]);
   const int st = pen.state[idx];
   pp.pn = st ? -pp.kn * pp.g : 0.;
+  // a point kept touching after flipLimit changes never pulls on the plane (no glue)
+  if (st && pp.pn < 0. && pen.flips[idx] >= pen.flipLimit) pp.pn = 0.;
   pp.t[0] = pp.t[1] = 0.;
   if (st == 1) {
     pp.t[0] = pp.trial[0];
@@ -830,8 +834,17 @@ void contactTangent(const KN< double > &u, vector< double > &val, int half) {
       if (!st) continue;
       any = true;
       valuesAt(f.lam[q], phi);
+      // a kept-touching point above the plane carries nothing (penAt): no normal stiffness
+      bool glueless = false;
+      if (pen.flips[idx] >= pen.flipLimit) {
+        double z = 0., u3 = 0., ue3[34];
+        gather(f.k, u, ue3);
+        for (int a = 0; a < 4; ++a) z += f.lam[q][a] * zVertex(f.k, a);
+        for (int n = 0; n < kNodes; ++n) u3 += phi[n] * ue3[3 * n + 2];
+        glueless = z + u3 > 0.;
+      }
       const double w = wq[q] * f.area;
-      const double kn = pen.kn * 6. * model.C1 / pen.h;
+      const double kn = glueless ? 0. : pen.kn * 6. * model.C1 / pen.h;
       const double kt = st == 1 ? pen.kt * 6. * model.C1 / pen.h : 0.;
       for (int n = 0; n < kNodes; ++n)
         for (int m = 0; m < kNodes; ++m) {
@@ -845,7 +858,6 @@ void contactTangent(const KN< double > &u, vector< double > &val, int half) {
           }
         }
     }
-    (void)u;
     if (any) scatter(&model.dof[model.nd * f.k], 30, &ke[0][0], 30, half, val);
   }
 }

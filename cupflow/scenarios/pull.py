@@ -55,7 +55,8 @@ DETACHED = frozenset({"seal_open", "sliding"})
 @dataclass
 class PullPoint:
     """One converged, sealed state of the pull.  Forces in N (the mount's force on the cup
-    along the direction, the base's normal resultant), areas in mm^2 (undeformed)."""
+    along the direction, the base's normal resultant), areas in mm^2 (undeformed): the lip's
+    touching and slipping parts, and the wet part (the chamber's gas under the lifted lip)."""
 
     displacement_mm: float
     force_N: float
@@ -66,7 +67,7 @@ class PullPoint:
     normal_N: float
     open_nodes: int
     touching_nodes: int
-    wet_faces: int
+    wet_area_mm2: float
     sealed: bool = True
 
 
@@ -214,7 +215,7 @@ def _from_record(report: Any, direction: str, load: float, mu: float, substrate:
                 normal_N=float(d["normal"]) / 1000.0,
                 open_nodes=int(d["open"]),
                 touching_nodes=int(d["touching"]),
-                wet_faces=int(d.get("wet", 0)),
+                wet_area_mm2=float(d.get("wet_area", 0.0)),
             )
         )
     end = rec.pull_end

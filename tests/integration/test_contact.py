@@ -133,8 +133,8 @@ def test_a_pressed_block_sheared_sticks_until_mu_times_its_normal_force(tmp_path
 def test_a_ring_held_by_a_fixed_suction_shares_it_with_the_mount(tmp_path):
     """Hard case: a pull that unloads the lip to a thin ring.  A ring on the plane, its chamber
     held at a fixed suction s, pulled off: at every converged state the mount and the plane
-    together carry s times the chamber's opening (its walls' resultant), the walk ends at the seal
-    opening or with a named reason, and the mount never carries more than s A."""
+    together carry the gas's resultant: s times the chamber's opening, and at most s times the wet
+    gap under the lifted lip more; the walk ends at the seal opening or with a named reason."""
     msh = tmp_path / "ring.msh"
     inner = 5.0
     build_ring_mesh(msh, outer=8.0, inner=inner, height=6.0, cavity_height=2.0, h=1.5)
@@ -155,8 +155,10 @@ def test_a_ring_held_by_a_fixed_suction_shares_it_with_the_mount(tmp_path):
     )
     rec = rep.record
     assert rec.pull_end["reason"] in {"seal_open", "diverged", "inversion", "maxit", "contact"}
-    held = suction * area
     for row in rec.pull:
-        assert row["force"] + row["normal"] == pytest.approx(held, rel=3e-2)
-        assert row["force"] <= held
+        # the gas's resultant: s times the chamber's opening, plus the projection of the wet
+        # gap under the lifted lip (at most its undeformed area)
+        carried = row["force"] + row["normal"]
+        assert suction * area * (1 - 3e-2) < carried < suction * (area + row["wet_area"]) * (1 + 3e-2)
+    held = suction * area
     assert max(row["force"] for row in rec.pull) > 0.9 * held

@@ -51,7 +51,7 @@ class RunRecord:
     mount: dict[str, Any] = field(default_factory=dict)
     pull: list[dict[str, Any]] = field(default_factory=list)
     pull_steps: list[tuple[float, float, str, int]] = field(default_factory=list)
-    contact_passes: list[tuple[int, float, int, int, int, int, float, int]] = field(default_factory=list)
+    contact_passes: list[tuple[int, float, int, int, int, int, float, float]] = field(default_factory=list)
     pull_end: dict[str, Any] = field(default_factory=dict)
     pull_detach: list[dict[str, Any]] = field(default_factory=list)  # each state found detached while bracketing
     # "contact_load" (per load) and "contact_pull" (per pull step) resultants; "contact_node" rows:
@@ -140,7 +140,7 @@ def parse_result(path: str | os.PathLike[str]) -> RunRecord:
             elif kind == "contact_pass":
                 a = tok[1:]
                 rec.contact_passes.append(
-                    (int(a[0]), _float(a[1]), int(a[2]), int(a[3]), int(a[4]), int(a[5]), _float(a[6]), int(a[7]))
+                    (int(a[0]), _float(a[1]), int(a[2]), int(a[3]), int(a[4]), int(a[5]), _float(a[6]), _float(a[7]))
                 )
             elif kind == "pull_detach":
                 rec.pull_detach.append(_pairs(tok[1:]))
