@@ -87,6 +87,12 @@ def design_options(func):  # type: ignore[no-untyped-def]
     return func
 
 
+def design_from_kwargs(preset_name: str | None, options: dict[str, Any]) -> Design:
+    """The design of a command's options: takes the design parameters (design_options) out of
+    ``options``, leaving the command's own."""
+    return design_from_options(preset_name, {name: options.pop(name) for name in _PARAM_OPTIONS})
+
+
 def design_from_options(preset_name: str | None, params: dict[str, float | None]) -> Design:
     given = {k: v for k, v in params.items() if v is not None}
     if preset_name is not None:

@@ -9,7 +9,7 @@ import click
 from cupflow.cli import main
 from cupflow.cli.common import (
     EXIT_FAILED_CASES,
-    design_from_options,
+    design_from_kwargs,
     design_options,
     fidelity_from_options,
     fidelity_options,
@@ -67,15 +67,6 @@ from cupflow.scenarios.envelope import (
 @friendly
 def envelope_command(  # type: ignore[no-untyped-def]
     preset_name,
-    R,
-    W,
-    H1,
-    H2,
-    H3,
-    H4,
-    N,
-    A,
-    L,
     max_load,
     step,
     slope_factor,
@@ -99,9 +90,7 @@ def envelope_command(  # type: ignore[no-untyped-def]
         cupflow envelope --preset design1 --max-load 30 --step 2 --json
         cupflow envelope --preset design3 --substrate soft --plot d3.png --measured bench.csv
     """
-    design = design_from_options(
-        preset_name, {"R": R, "W": W, "H1": H1, "H2": H2, "H3": H3, "H4": H4, "N": N, "A": A, "L": L}
-    )
+    design = design_from_kwargs(preset_name, options)
     sub = substrate_from_options(options)
     fid = fidelity_from_options(options, sub)
     points = read_measured(measured) if measured else []

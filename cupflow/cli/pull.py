@@ -9,7 +9,7 @@ import click
 from cupflow.cli import main
 from cupflow.cli.common import (
     EXIT_FAILED_CASES,
-    design_from_options,
+    design_from_kwargs,
     design_options,
     fidelity_from_options,
     fidelity_options,
@@ -20,8 +20,6 @@ from cupflow.cli.common import (
 from cupflow.fidelities.hyperelastic.options import DEFAULT_MU
 from cupflow.model.loads import MAX_LOAD_KPA
 from cupflow.scenarios.pull import DEFAULT_MAX_MM, DEFAULT_STEP_MM, DIRECTIONS, Pull, plot_pull, pull
-
-_DESIGN = ("R", "W", "H1", "H2", "H3", "H4", "N", "A", "L")
 
 
 @main.command(name="pull")
@@ -78,7 +76,7 @@ def pull_command(  # type: ignore[no-untyped-def]
         cupflow pull --preset design1 --load 16 --direction normal --plot pull.png
         cupflow pull --preset design1 --direction shear --mu 0.8 --json
     """
-    design = design_from_options(preset_name, {k: options.pop(k) for k in _DESIGN})
+    design = design_from_kwargs(preset_name, options)
     sub = substrate_from_options(options)
     fid = fidelity_from_options(options, sub)
     result = pull(design, sub, load, direction, mu=mu, fidelity=fid, max_mm=max_pull, step_mm=step, timeout=timeout)

@@ -9,7 +9,7 @@ import click
 from cupflow.cli import main
 from cupflow.cli.common import (
     EXIT_FAILED_CASES,
-    design_from_options,
+    design_from_kwargs,
     design_options,
     fidelity_from_options,
     fidelity_options,
@@ -50,15 +50,6 @@ from cupflow.model.result import SolveReport
 @friendly
 def solve(  # type: ignore[no-untyped-def]
     preset_name,
-    R,
-    W,
-    H1,
-    H2,
-    H3,
-    H4,
-    N,
-    A,
-    L,
     loads,
     as_json,
     keep,
@@ -75,9 +66,7 @@ def solve(  # type: ignore[no-untyped-def]
         cupflow solve --preset design3 --fidelity linear --keep out/design3
         cupflow solve --preset design1 --substrate soft --slab-extent full
     """
-    design = design_from_options(
-        preset_name, {"R": R, "W": W, "H1": H1, "H2": H2, "H3": H3, "H4": H4, "N": N, "A": A, "L": L}
-    )
+    design = design_from_kwargs(preset_name, options)
     load_values = parse_loads(loads)
     sub = substrate_from_options(options)
     fid = fidelity_from_options(options, sub)
