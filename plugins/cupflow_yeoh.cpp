@@ -757,8 +757,11 @@ void penAt(const Model::Face &f, int q, const double *ue, size_t idx, double phi
     pp.t[0] = pp.trial[0];
     pp.t[1] = pp.trial[1];
   } else if (st == 2) {
-    pp.t[0] = pen.mu * pp.pn * pen.dir[2 * idx];
-    pp.t[1] = pen.mu * pp.pn * pen.dir[2 * idx + 1];
+    // friction only where the plane presses: an iterate that lifts the point would otherwise
+    // turn mu pn around, mu times as large as the normal force
+    const double pr = max(pp.pn, 0.);
+    pp.t[0] = pen.mu * pr * pen.dir[2 * idx];
+    pp.t[1] = pen.mu * pr * pen.dir[2 * idx + 1];
   }
 }
 
@@ -826,6 +829,8 @@ void contactTangent(const KN< double > &u, vector< double > &val, int half) {
   for (size_t b = 0; b < pen.faces.size( ); ++b) {
     const Model::Face &f = model.faces[pen.faces[b]];
     bool any = false;
+    double ue3[34];
+    gather(f.k, u, ue3);
     for (int a = 0; a < 30; ++a)
       for (int c = 0; c < 30; ++c) ke[a][c] = 0.;
     for (int q = 0; q < 7; ++q) {
@@ -834,15 +839,12 @@ void contactTangent(const KN< double > &u, vector< double > &val, int half) {
       if (!st) continue;
       any = true;
       valuesAt(f.lam[q], phi);
-      // a kept-touching point above the plane carries nothing (penAt): no normal stiffness
-      bool glueless = false;
-      if (pen.flips[idx] >= pen.flipLimit) {
-        double z = 0., u3 = 0., ue3[34];
-        gather(f.k, u, ue3);
-        for (int a = 0; a < 4; ++a) z += f.lam[q][a] * zVertex(f.k, a);
-        for (int n = 0; n < kNodes; ++n) u3 += phi[n] * ue3[3 * n + 2];
-        glueless = z + u3 > 0.;
-      }
+      // above the plane a kept-touching point carries nothing and a slipping one no friction (penAt)
+      double z = 0., u3 = 0.;
+      for (int a = 0; a < 4; ++a) z += f.lam[q][a] * zVertex(f.k, a);
+      for (int n = 0; n < kNodes; ++n) u3 += phi[n] * ue3[3 * n + 2];
+      const bool lifted = z + u3 > 0.;
+      const bool glueless = lifted && pen.flips[idx] >= pen.flipLimit;
       const double w = wq[q] * f.area;
       const double kn = glueless ? 0. : pen.kn * 6. * model.C1 / pen.h;
       const double kt = st == 1 ? pen.kt * 6. * model.C1 / pen.h : 0.;
@@ -852,7 +854,7 @@ void contactTangent(const KN< double > &u, vector< double > &val, int half) {
           ke[3 * n + 0][3 * m + 0] += kt * pm;
           ke[3 * n + 1][3 * m + 1] += kt * pm;
           ke[3 * n + 2][3 * m + 2] += kn * pm;
-          if (st == 2 && !half) {
+          if (st == 2 && !half && !lifted) {
             ke[3 * n + 0][3 * m + 2] += pen.mu * kn * pen.dir[2 * idx] * pm;
             ke[3 * n + 1][3 * m + 2] += pen.mu * kn * pen.dir[2 * idx + 1] * pm;
           }
