@@ -797,26 +797,34 @@ void needContact(const KN< double > &u) {
   if (!pen.on) refuse("yeohContact must come first.");
 }
 
-void contactResidual(const KN< double > &u, KN< double > &R) {
+// Visit the base's points at u: visit(f, idx, w, phi, pp), w the point's weight (rule weight
+// times the face's area); touchingOnly skips the open points.
+template< class Visit >
+void eachPoint(const KN< double > &u, bool touchingOnly, Visit visit) {
   const double *wq = faceWeights( );
   double ue[34], phi[kNodes];
   PenPoint pp;
   for (size_t b = 0; b < pen.faces.size( ); ++b) {
     const Model::Face &f = model.faces[pen.faces[b]];
     gather(f.k, u, ue);
-    const int *dk = &model.dof[model.nd * f.k];
     for (int q = 0; q < 7; ++q) {
       const size_t idx = 7 * b + q;
-      if (!pen.state[idx]) continue;
+      if (touchingOnly && !pen.state[idx]) continue;
       penAt(f, q, ue, idx, phi, pp);
-      const double w = wq[q] * f.area;
-      for (int n = 0; n < kNodes; ++n) {
-        R[dk[3 * n + 0]] -= w * pp.t[0] * phi[n];
-        R[dk[3 * n + 1]] -= w * pp.t[1] * phi[n];
-        R[dk[3 * n + 2]] -= w * pp.pn * phi[n];
-      }
+      visit(f, idx, wq[q] * f.area, phi, pp);
     }
   }
+}
+
+void contactResidual(const KN< double > &u, KN< double > &R) {
+  eachPoint(u, true, [&](const Model::Face &f, size_t, double w, const double *phi, const PenPoint &pp) {
+    const int *dk = &model.dof[model.nd * f.k];
+    for (int n = 0; n < kNodes; ++n) {
+      R[dk[3 * n + 0]] -= w * pp.t[0] * phi[n];
+      R[dk[3 * n + 1]] -= w * pp.t[1] * phi[n];
+      R[dk[3 * n + 2]] -= w * pp.pn * phi[n];
+    }
+  });
 }
 
 // the contact's tangent: kn on the normal, kt on a sticking point's tangential components, and a
@@ -868,72 +876,56 @@ void contactTangent(const KN< double > &u, vector< double > &val, int half) {
 double yeohContactUpdate(KN< double > *const &pu) {
   const KN< double > &u = *pu;
   needContact(u);
-  double ue[34], phi[kNodes];
-  PenPoint pp;
   long changed = 0;
-  for (size_t b = 0; b < pen.faces.size( ); ++b) {
-    const Model::Face &f = model.faces[pen.faces[b]];
-    gather(f.k, u, ue);
-    for (int q = 0; q < 7; ++q) {
-      const size_t idx = 7 * b + q;
-      penAt(f, q, ue, idx, phi, pp);
-      char &st = pen.state[idx];
-      const bool locked = pen.flips[idx] >= pen.flipLimit;
-      if (st && pp.g > 0. && !locked) {
-        st = 0;
-        ++pen.flips[idx];
+  eachPoint(u, false, [&](const Model::Face &, size_t idx, double, const double *, const PenPoint &pp) {
+    char &st = pen.state[idx];
+    const bool locked = pen.flips[idx] >= pen.flipLimit;
+    if (st && pp.g > 0. && !locked) {
+      st = 0;
+      ++pen.flips[idx];
+      ++changed;
+    } else if (!st && pp.g < 0.) {
+      st = 1;
+      pen.anchor[2 * idx] = pp.u[0];
+      pen.anchor[2 * idx + 1] = pp.u[1];
+      ++pen.flips[idx];
+      ++changed;
+    } else if (st && pen.slip) {
+      // Coulomb's return: the spring's force from the anchor (the state at the last converged
+      // step) slips where it exceeds mu pn, along itself; below, the point sticks
+      const double tr = hypot(pp.trial[0], pp.trial[1]);
+      if (st == 1 && tr > pen.mu * max(pp.pn, 0.) && tr > 0.) {
+        // the direction is the step's: a slipping point keeps it until the step converges
+        st = 2;
+        pen.dir[2 * idx] = pp.trial[0] / tr;
+        pen.dir[2 * idx + 1] = pp.trial[1] / tr;
         ++changed;
-      } else if (!st && pp.g < 0.) {
+      } else if (st == 2 && tr <= pen.mu * max(pp.pn, 0.) && pen.flips[idx] < pen.flipLimit) {
         st = 1;
-        pen.anchor[2 * idx] = pp.u[0];
-        pen.anchor[2 * idx + 1] = pp.u[1];
         ++pen.flips[idx];
         ++changed;
-      } else if (st && pen.slip) {
-        // Coulomb's return: the spring's force from the anchor (the state at the last converged
-        // step) slips where it exceeds mu pn, along itself; below, the point sticks
-        const double tr = hypot(pp.trial[0], pp.trial[1]);
-        if (st == 1 && tr > pen.mu * max(pp.pn, 0.) && tr > 0.) {
-          // the direction is the step's: a slipping point keeps it until the step converges
-          st = 2;
-          pen.dir[2 * idx] = pp.trial[0] / tr;
-          pen.dir[2 * idx + 1] = pp.trial[1] / tr;
-          ++changed;
-        } else if (st == 2 && tr <= pen.mu * max(pp.pn, 0.) && pen.flips[idx] < pen.flipLimit) {
-          st = 1;
-          ++pen.flips[idx];
-          ++changed;
-        }
       }
     }
-  }
+  });
   return double(changed);
 }
 
 double yeohContactCommit(KN< double > *const &pu) {
   const KN< double > &u = *pu;
   needContact(u);
-  double ue[34], phi[kNodes];
-  PenPoint pp;
-  for (size_t b = 0; b < pen.faces.size( ); ++b) {
-    const Model::Face &f = model.faces[pen.faces[b]];
-    gather(f.k, u, ue);
-    for (int q = 0; q < 7; ++q) {
-      const size_t idx = 7 * b + q;
-      penAt(f, q, ue, idx, phi, pp);
-      double *a = &pen.anchor[2 * idx];
-      if (pen.state[idx] == 0) {
-        a[0] = pp.u[0];
-        a[1] = pp.u[1];
-      } else if (pen.state[idx] == 2) {
-        // where its force leaves it; the next step decides afresh whether and where it slips
-        a[0] = pp.u[0] + pp.t[0] / pp.kt;
-        a[1] = pp.u[1] + pp.t[1] / pp.kt;
-        pen.state[idx] = 1;
-      }
-      pen.flips[idx] = 0;
+  eachPoint(u, false, [&](const Model::Face &, size_t idx, double, const double *, const PenPoint &pp) {
+    double *a = &pen.anchor[2 * idx];
+    if (pen.state[idx] == 0) {
+      a[0] = pp.u[0];
+      a[1] = pp.u[1];
+    } else if (pen.state[idx] == 2) {
+      // where its force leaves it; the next step decides afresh whether and where it slips
+      a[0] = pp.u[0] + pp.t[0] / pp.kt;
+      a[1] = pp.u[1] + pp.t[1] / pp.kt;
+      pen.state[idx] = 1;
     }
-  }
+    pen.flips[idx] = 0;
+  });
   return 0.;
 }
 
@@ -963,29 +955,19 @@ double yeohContactState(KN< double > *const &pu, KN< double > *const &out) {
   const KN< double > &u = *pu;
   needContact(u);
   if (out->N( ) != 10) refuse("yeohContactState's output holds 10 values.");
-  const double *wq = faceWeights( );
-  double ue[34], phi[kNodes], r[10] = {0., 0., 0., 0., 0., 0., 0., 0., 1e300, -1e300};
-  PenPoint pp;
-  for (size_t b = 0; b < pen.faces.size( ); ++b) {
-    const Model::Face &f = model.faces[pen.faces[b]];
-    gather(f.k, u, ue);
-    for (int q = 0; q < 7; ++q) {
-      const size_t idx = 7 * b + q;
-      if (!pen.state[idx]) continue;
-      penAt(f, q, ue, idx, phi, pp);
-      const double w = wq[q] * f.area;
-      r[0] += w * pp.pn;
-      r[1] += w * pp.t[0];
-      r[2] += w * pp.t[1];
-      r[3] += w;
-      if (pen.state[idx] == 2) r[4] += w;
-      r[5] = max(r[5], -pp.g);
-      r[6] += 1.;
-      if (pen.state[idx] == 2) r[7] += 1.;
-      r[8] = min(r[8], pp.pn);
-      r[9] = max(r[9], pp.pn);
-    }
-  }
+  double r[10] = {0., 0., 0., 0., 0., 0., 0., 0., 1e300, -1e300};
+  eachPoint(u, true, [&](const Model::Face &, size_t idx, double w, const double *, const PenPoint &pp) {
+    r[0] += w * pp.pn;
+    r[1] += w * pp.t[0];
+    r[2] += w * pp.t[1];
+    r[3] += w;
+    if (pen.state[idx] == 2) r[4] += w;
+    r[5] = max(r[5], -pp.g);
+    r[6] += 1.;
+    if (pen.state[idx] == 2) r[7] += 1.;
+    r[8] = min(r[8], pp.pn);
+    r[9] = max(r[9], pp.pn);
+  });
   if (r[6] == 0.) r[8] = r[9] = 0.;
   for (int i = 0; i < 10; ++i) (*out)[i] = r[i];
   return r[0];
