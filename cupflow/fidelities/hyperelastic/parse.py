@@ -54,10 +54,9 @@ class RunRecord:
     contact_passes: list[tuple[int, float, int, int, int, int, float, float]] = field(default_factory=list)
     pull_end: dict[str, Any] = field(default_factory=dict)
     pull_detach: list[dict[str, Any]] = field(default_factory=list)  # each state found detached while bracketing
-    # "contact_load" (per load) and "contact_pull" (per pull step) resultants; "contact_node" rows:
+    # "contact_load": the plane's resultants per load; "contact_node" rows:
     # (record index, node, x, y, uz, touching)
     contact_loads: dict[int, dict[str, Any]] = field(default_factory=dict)
-    contact_pull: dict[int, dict[str, Any]] = field(default_factory=dict)
     contact_nodes: list[tuple[float, ...]] = field(default_factory=list)
     done: bool = False
 
@@ -146,8 +145,8 @@ def parse_result(path: str | os.PathLike[str]) -> RunRecord:
                 rec.pull_detach.append(_pairs(tok[1:]))
             elif kind == "pull_end":
                 rec.pull_end = _pairs(tok[1:])
-            elif kind in ("contact_load", "contact_pull"):
-                getattr(rec, kind.replace("contact_load", "contact_loads"))[int(tok[1])] = _pairs(tok[2:])
+            elif kind == "contact_load":
+                rec.contact_loads[int(tok[1])] = _pairs(tok[2:])
             elif kind == "contact_node":
                 rec.contact_nodes.append(tuple(_float(t) for t in tok[1:]))
             elif kind in ("contact", "mount"):
