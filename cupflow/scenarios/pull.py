@@ -196,10 +196,10 @@ def pull(
             timeout=timeout,
             t0=t0,
         )
-    return _from_record(report, direction, p, float(mu), substrate, design.A)
+    return _from_record(report, direction, p, float(mu), substrate)
 
 
-def _from_record(report: Any, direction: str, load: float, mu: float, substrate: Substrate, area: float) -> Pull:
+def _from_record(report: Any, direction: str, load: float, mu: float, substrate: Substrate) -> Pull:
     rec = report.record
     attached = report.results[0]
     curve = []

@@ -309,6 +309,17 @@ FOLD_DP_KPA = 2.0
 FALLBACK_DIR = "rim_fallback"
 
 
+def _coarser_rim(
+    design: Design, substrate: Substrate, fidelity: Fidelity, wd: Path, keep: str | os.PathLike[str] | None
+) -> tuple[Fidelity, Path, Path | None, MeshInfo]:
+    """The rim fallback's fidelity, its folder in ``wd`` (and in ``keep``) and its mesh there."""
+    fid = replace(fidelity, rim_size=float(fidelity.rim_fallback or 0.0), rim_fallback=None)
+    sub = wd / FALLBACK_DIR
+    sub.mkdir(exist_ok=True)
+    keep_sub = Path(keep) / FALLBACK_DIR if keep is not None else None
+    return fid, sub, keep_sub, build_mesh(design, substrate, fid, sub / render.MESH_FILE)
+
+
 def _rim_fallback(
     design: Design,
     substrate: Substrate,
@@ -332,12 +343,8 @@ def _rim_fallback(
         return report
     retry = [r.p_in_kPa for r in report.results if not r.ok]
     rim = float(fidelity.rim_fallback or 0.0)
-    fid = replace(fidelity, rim_size=rim, rim_fallback=None)
-    sub = wd / FALLBACK_DIR
-    sub.mkdir(exist_ok=True)
-    keep_sub = Path(keep) / FALLBACK_DIR if keep is not None else None
     try:
-        info = build_mesh(design, substrate, fid, sub / render.MESH_FILE)
+        fid, sub, keep_sub, info = _coarser_rim(design, substrate, fidelity, wd, keep)
         second = _run_mesh(design, substrate, retry, fid, sub, info, keep_sub, templates, timeout, time.perf_counter())
     except (MeshError, SolveError) as err:
         for r in report.results:
@@ -401,12 +408,7 @@ def run_pull(
     first = report.results[0]
     if first.ok or fidelity.rim_fallback is None or first.extras.get("reason_code") not in FOLD_CODES:
         return report
-    rim = float(fidelity.rim_fallback)
-    fid = replace(fidelity, rim_size=rim, rim_fallback=None)
-    sub = wd / FALLBACK_DIR
-    sub.mkdir(exist_ok=True)
-    keep_sub = Path(keep) / FALLBACK_DIR if keep is not None else None
-    info2 = build_mesh(design, substrate, fid, sub / render.MESH_FILE)
+    fid, sub, keep_sub, info2 = _coarser_rim(design, substrate, fidelity, wd, keep)
     second = _run_mesh(
         design,
         substrate,
@@ -422,7 +424,7 @@ def run_pull(
         contact=contact,
         pull=pull,
     )
-    second.results[0].extras["rim_fallback"] = {"rim_size_mm": rim, "first_reason": first.reason}
+    second.results[0].extras["rim_fallback"] = {"rim_size_mm": fid.rim_size, "first_reason": first.reason}
     second.timings["mesh_s"] += report.timings.get("mesh_s", 0.0)
     second.timings["freefem_s"] += report.timings.get("freefem_s", 0.0)
     return second
