@@ -84,7 +84,6 @@ class Pull:
     reason: str
     detached_at_mm: float | None
     where: tuple[float, float] | None
-    slip_demand: float | None = None
     timings: dict[str, float] = field(default_factory=dict)
     mesh: dict[str, Any] = field(default_factory=dict)
 
@@ -123,7 +122,6 @@ class Pull:
             "reason": self.reason,
             "reason_text": self.reason_text,
             "where_mm": list(self.where) if self.where else None,
-            "slip_demand": self.slip_demand,
             "curve": [asdict(p) for p in self.curve],
             "timings": self.timings,
         }
@@ -227,8 +225,6 @@ def _from_record(report: Any, direction: str, load: float, mu: float, substrate:
     where = None
     if isinstance(end.get("gap_x"), float) and reason in ("seal_open", "not_attached"):
         where = (float(end["gap_x"]), float(end["gap_y"]))
-    demand = rec.header.get("slip_demand")
-    demand = float(demand) if isinstance(demand, float) else None
     return Pull(
         direction=direction,
         load_kPa=load,
@@ -239,7 +235,6 @@ def _from_record(report: Any, direction: str, load: float, mu: float, substrate:
         reason=reason,
         detached_at_mm=detached_at,
         where=where,
-        slip_demand=demand,
         timings=dict(report.timings),
         mesh=dict(report.mesh),
     )
