@@ -124,7 +124,7 @@ def test_a_pressed_block_sheared_sticks_until_mu_times_its_normal_force(tmp_path
     for row in rec.pull:
         assert row["force"] <= mu * row["normal"] * (1 + 1e-6)
     # at gross sliding the force is mu N but for the slipping points' directions, some of which
-    # still carry the press's radial expansion (0.94 mu N on this mesh)
+    # still carry the press's radial expansion
     slid = rec.pull_detach[-1]
     assert slid["reason"] == "sliding"
     assert 0.9 * mu * slid["normal"] < slid["force"] <= mu * slid["normal"] * (1 + 1e-6)
