@@ -18,14 +18,18 @@ from cupflow.cli.common import (
     substrate_options,
 )
 from cupflow.fidelities.hyperelastic.options import DEFAULT_MU
-from cupflow.model.loads import MAX_LOAD_KPA
+from cupflow.model.design import DEFAULT_LOADS
 from cupflow.scenarios.pull import DEFAULT_MAX_MM, DEFAULT_STEP_MM, DIRECTIONS, Pull, plot_pull, pull
 
 
 @main.command(name="pull")
 @design_options
 @click.option(
-    "--load", type=float, default=MAX_LOAD_KPA, show_default=True, help="Actuation load in kPa before the pull."
+    "--load",
+    type=float,
+    default=max(DEFAULT_LOADS),
+    show_default=True,
+    help="Actuation load in kPa before the pull (the study's largest by default).",
 )
 @click.option(
     "--direction",
