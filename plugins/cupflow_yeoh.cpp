@@ -704,12 +704,18 @@ void wallTangent(const KN< double > &u, vector< double > &val, int half, const d
 //   open (0): no force;
 //   sticking (1): the plane pushes with pn = kn (-g), g = z + u3 the gap, and holds the point
 //     by a tangential spring kt to its anchor;
-//   slipping (2): pn as sticking, and a tangential force mu pn along the direction the
-//     spring's force had when the point started to slip (Coulomb).
+//   slipping (2): pn as sticking, and a tangential force mu pn* along the direction the
+//     spring's force had when the point started to slip (Coulomb), pn* the point's normal
+//     pressure at the last update.  Frozen, the friction is a fixed force while Newton solves:
+//     mu max(pn, 0) itself has a kink at the gap's zero, where the slipping points at the edge
+//     of the touching ring sit, and Newton stalls on it (design1 at 2 mm, 16 kPa); the updates
+//     bring pn* to pn (the outer loop of Panagiotopoulos' alternating normal and tangential
+//     problems), and the tangent stays symmetric.
 // A point at rest on the plane starts sticking (a base resting on the plane is held from the
 // first iteration).  yeohContactUpdate opens a point whose gap is positive (it pulls on the
 // plane), closes an open point below the plane, and, with slip on, lets a point whose spring
-// force from its anchor exceeds mu pn slip along that force (and sticks it again below).  A
+// force from its anchor exceeds mu pn slip along that force (and sticks it again below), and
+// sets a slipping point's pn* to its pn where they differ by more than slipTol.  A
 // point that changed flipLimit times since the last commit stays touching, though it never
 // pulls on the plane (a point at the edge of a wet gap can cycle).  yeohContactCommit, at a
 // converged step, moves the anchors (an open point's follows it, a slipping point's sits where
@@ -723,6 +729,8 @@ struct Penalty {
   vector< int > faces;         // indices of the base faces in model.faces
   vector< double > anchor;     // 2 per face point
   vector< double > dir;        // 2 per face point: a slipping point's force direction
+  vector< double > pnSlip;     // per face point: a slipping point's frozen normal pressure pn*
+  double slipTol = 0.01;       // pn* is updated where |pn - pn*| > slipTol (pn* + the mean pn)
   vector< char > state;        // per face point: 0 open, 1 sticking, 2 slipping
   vector< int > flips;
 };
@@ -757,9 +765,8 @@ void penAt(const Model::Face &f, int q, const double *ue, size_t idx, double phi
     pp.t[0] = pp.trial[0];
     pp.t[1] = pp.trial[1];
   } else if (st == 2) {
-    // friction only where the plane presses: an iterate that lifts the point would otherwise
-    // turn mu pn around, mu times as large as the normal force
-    const double pr = max(pp.pn, 0.);
+    // the frozen pn* (>= 0: friction only where the plane pressed)
+    const double pr = pen.pnSlip[idx];
     pp.t[0] = pen.mu * pr * pen.dir[2 * idx];
     pp.t[1] = pen.mu * pr * pen.dir[2 * idx + 1];
   }
@@ -785,6 +792,7 @@ double yeohContact(KN< double > *const &par) {
     const size_t np = 7 * pen.faces.size( );
     pen.anchor.assign(2 * np, 0.);
     pen.dir.assign(2 * np, 0.);
+    pen.pnSlip.assign(np, 0.);
     pen.state.assign(np, 1);
     pen.flips.assign(np, 0);
     pen.on = true;
@@ -827,10 +835,8 @@ void contactResidual(const KN< double > &u, KN< double > &R) {
   });
 }
 
-// the contact's tangent: kn on the normal, kt on a sticking point's tangential components, and a
-// slipping point's friction mu pn through pn's dependence on the gap.  That term is unsymmetric:
-// in symmetric storage (half) it is left out and Newton converges slowly where the lip slips,
-// so a pull factorises the full matrix (NewtonOptions.symmetric False).
+// the contact's tangent: kn on the normal, kt on a sticking point's tangential components (a
+// slipping point's friction is the fixed mu pn*: no term, and the tangent stays symmetric)
 void contactTangent(const KN< double > &u, vector< double > &val, int half) {
   const double *wq = faceWeights( );
   double phi[kNodes], ke[30][30];
@@ -847,7 +853,7 @@ void contactTangent(const KN< double > &u, vector< double > &val, int half) {
       if (!st) continue;
       any = true;
       valuesAt(f.lam[q], phi);
-      // above the plane a kept-touching point carries nothing and a slipping one no friction (penAt)
+      // above the plane a kept-touching point carries nothing (penAt)
       double z = 0., u3 = 0.;
       for (int a = 0; a < 4; ++a) z += f.lam[q][a] * zVertex(f.k, a);
       for (int n = 0; n < kNodes; ++n) u3 += phi[n] * ue3[3 * n + 2];
@@ -862,10 +868,6 @@ void contactTangent(const KN< double > &u, vector< double > &val, int half) {
           ke[3 * n + 0][3 * m + 0] += kt * pm;
           ke[3 * n + 1][3 * m + 1] += kt * pm;
           ke[3 * n + 2][3 * m + 2] += kn * pm;
-          if (st == 2 && !half && !lifted) {
-            ke[3 * n + 0][3 * m + 2] += pen.mu * kn * pen.dir[2 * idx] * pm;
-            ke[3 * n + 1][3 * m + 2] += pen.mu * kn * pen.dir[2 * idx + 1] * pm;
-          }
         }
     }
     if (any) scatter(&model.dof[model.nd * f.k], 30, &ke[0][0], 30, half, val);
@@ -877,6 +879,15 @@ double yeohContactUpdate(KN< double > *const &pu) {
   const KN< double > &u = *pu;
   needContact(u);
   long changed = 0;
+  // the scale of a change of pn*: the mean normal pressure of the pressing points
+  double pSum = 0., wSum = 0.;
+  eachPoint(u, true, [&](const Model::Face &, size_t, double w, const double *, const PenPoint &pp) {
+    if (pp.pn > 0.) {
+      pSum += w * pp.pn;
+      wSum += w;
+    }
+  });
+  const double pMean = wSum > 0. ? pSum / wSum : 0.;
   eachPoint(u, false, [&](const Model::Face &, size_t idx, double, const double *, const PenPoint &pp) {
     char &st = pen.state[idx];
     const bool locked = pen.flips[idx] >= pen.flipLimit;
@@ -899,11 +910,20 @@ double yeohContactUpdate(KN< double > *const &pu) {
         st = 2;
         pen.dir[2 * idx] = pp.trial[0] / tr;
         pen.dir[2 * idx + 1] = pp.trial[1] / tr;
+        pen.pnSlip[idx] = max(pp.pn, 0.);
         ++changed;
       } else if (st == 2 && tr <= pen.mu * max(pp.pn, 0.) && pen.flips[idx] < pen.flipLimit) {
         st = 1;
         ++pen.flips[idx];
         ++changed;
+      } else if (st == 2) {
+        const double pn = max(pp.pn, 0.);
+        // halfway: the full update can swing between two states where the lip's pressure and
+        // its friction push each other (the pressure moves with the slip it lets)
+        if (fabs(pn - pen.pnSlip[idx]) > pen.slipTol * (pen.pnSlip[idx] + pMean)) {
+          pen.pnSlip[idx] += 0.5 * (pn - pen.pnSlip[idx]);
+          ++changed;
+        }
       }
     }
   });
@@ -930,18 +950,20 @@ double yeohContactCommit(KN< double > *const &pu) {
 }
 
 // the states and anchors kept and put back (a step that failed): which = 0 keep, 1 restore
-vector< double > keptAnchor, keptDir;
+vector< double > keptAnchor, keptDir, keptPnSlip;
 vector< char > keptState;
 double yeohContactKeep(const long &which) {
   if (!pen.on) refuse("yeohContact must come first.");
   if (which == 0) {
     keptAnchor = pen.anchor;
     keptDir = pen.dir;
+    keptPnSlip = pen.pnSlip;
     keptState = pen.state;
   } else {
     if (keptState.size( ) != pen.state.size( )) refuse("yeohContactKeep(1) needs a yeohContactKeep(0) first.");
     pen.anchor = keptAnchor;
     pen.dir = keptDir;
+    pen.pnSlip = keptPnSlip;
     pen.state = keptState;
   }
   fill(pen.flips.begin( ), pen.flips.end( ), 0);

@@ -120,7 +120,8 @@ def test_a_pressed_block_sheared_sticks_until_mu_times_its_normal_force(tmp_path
     rec = rep.record
     assert rec.pull_end["reason"] == "sliding"
     forces = [row["force"] for row in rec.pull]
-    assert forces[0] == pytest.approx(0.0, abs=1e-9) and forces[-1] > 0.5 * mu * rec.pull[-1]["normal"]
+    # the press's locked-in shear, released where it exceeds mu pn, balances over the base
+    assert abs(forces[0]) < 1e-3 * mu * rec.pull[0]["normal"] and forces[-1] > 0.5 * mu * rec.pull[-1]["normal"]
     for row in rec.pull:
         assert row["force"] <= mu * row["normal"] * (1 + 1e-6)
     # at gross sliding the force is mu N but for the slipping points' directions, some of which

@@ -13,8 +13,8 @@ pytestmark = pytest.mark.freefem
 
 
 def test_design1_pulled_off_detaches_and_reports_no_state_past_it(tmp_path):
-    """Hard case: a pull to detachment.  The walk starts from the attached state (no force on the
-    mount, the attachment's suction), every point of the curve is sealed, the detachment comes
+    """Hard case: a pull to detachment.  The walk starts from the attached state (almost no force
+    on the mount, the attachment's suction), every point of the curve is sealed, the detachment comes
     after the last of them, and the JSON carries what a user needs."""
     fig = tmp_path / "pull.png"
     args = ["pull", "--preset", "design1", "--mesh-size", "3", "--load", "9", "--mu", "10", "--step", "0.01"]
@@ -26,8 +26,10 @@ def test_design1_pulled_off_detaches_and_reports_no_state_past_it(tmp_path):
     curve = doc["curve"]
     assert curve and all(row["sealed"] for row in curve)
     first = curve[0]
-    assert first["displacement_mm"] == 0.0 and abs(first["force_N"]) < 1e-9
-    assert first["dP_kPa"] == pytest.approx(doc["attached"]["dP_kPa"], rel=1e-9)  # the small-pull limit
+    # the small-pull limit: the friction taking hold of the actuated lip (mu 10: few points slip)
+    # leaves the attached state all but unchanged, with the mount now held
+    assert first["displacement_mm"] == 0.0 and abs(first["force_N"]) < 0.01 * doc["max_force_N"]
+    assert first["dP_kPa"] == pytest.approx(doc["attached"]["dP_kPa"], rel=0.02)
     assert doc["detached_at_mm"] > curve[-1]["displacement_mm"]
     assert doc["max_force_N"] == max(row["force_N"] for row in curve)
     assert fig.stat().st_size > 10_000

@@ -254,6 +254,8 @@ def _contact_values(contact: ContactOptions | None, pull: PullPath | None, krylo
             pull_step_max=float(pull.step_max_mm),
             pull_tol=float(pull.tol_mm),
             pull_budget=pull.budget,
+            release_factor=float(pull.release_factor),
+            release_steps=pull.release_steps,
         )
     return out
 

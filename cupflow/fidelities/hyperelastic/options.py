@@ -211,7 +211,9 @@ class PullPath:
     ``direction`` (a unit vector) up to ``max_mm``, in steps from ``step_mm`` (halved on a
     failure down to ``step_min_mm``, grown by 1.5 after an easy step up to ``step_max_mm``);
     the detachment is bracketed to ``tol_mm``.  ``held``: which components of the mount's
-    motion are prescribed (all three for a tool's rigid mount)."""
+    motion are prescribed (all three for a tool's rigid mount).  Before the mount moves, the
+    friction takes hold of the actuated lip: its coefficient comes down from
+    ``release_factor`` times mu to mu in ``release_steps`` geometric steps (pull.idp)."""
 
     direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
     max_mm: float = 5.0
@@ -221,6 +223,8 @@ class PullPath:
     tol_mm: float = 0.01
     budget: int = 200
     held: tuple[bool, bool, bool] = (True, True, True)
+    release_factor: float = 64.0
+    release_steps: int = 6
 
     def check(self) -> None:
         d = self.direction
@@ -239,6 +243,13 @@ class PullPath:
             )
         if isinstance(self.budget, bool) or not isinstance(self.budget, int) or not 1 <= self.budget <= 10000:
             raise RenderError(f"pull budget = {self.budget!r} must be an integer from 1 to 10000.")
+        _check_number("pull release_factor", self.release_factor, low=1.0)
+        if (
+            isinstance(self.release_steps, bool)
+            or not isinstance(self.release_steps, int)
+            or not 1 <= self.release_steps <= 100
+        ):
+            raise RenderError(f"pull release_steps = {self.release_steps!r} must be an integer from 1 to 100.")
         if len(self.held) != 3 or not all(isinstance(h, bool) for h in self.held) or not any(self.held):
             raise RenderError(f"pull held = {self.held!r} must be three booleans, at least one True.")
         if any(c != 0.0 and not h for c, h in zip(d, self.held, strict=True)):

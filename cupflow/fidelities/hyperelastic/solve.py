@@ -400,8 +400,9 @@ def run_pull(
     """Actuate the design on the mesh in ``wd`` to ``load`` with its base in contact, then pull
     (``report.record.pull``).  An actuation a folding rim stops (:data:`FOLD_CODES`) is run
     again, pull and all, on the coarser rim of ``fidelity.rim_fallback``."""
-    # the friction's tangent is unsymmetric (cupflow_yeoh, contactTangent): the full matrix
-    options = replace(NewtonOptions(), symmetric=False)
+    # the contact's tangent is symmetric (a slipping point's friction is frozen, cupflow_yeoh):
+    # the bonded solve's storage
+    options = NewtonOptions()
     report = _run_mesh(
         design, substrate, [load], fidelity, wd, info, keep, templates, timeout, t0, options, contact=contact, pull=pull
     )
