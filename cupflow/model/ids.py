@@ -11,16 +11,38 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import dataclass
 from typing import Any
 
+from cupflow.errors import SpecError
 from cupflow.model.design import Design, Substrate
 from cupflow.model.fidelity import Fidelity
 from cupflow.version import MODEL_VERSION
 
+#: The pull scenarios and their directions (``cupflow pull --direction``): the design actuated
+#: to the load, then its mount pulled straight off the substrate or sideways.
+PULLS = {"pull-normal": "normal", "pull-shear": "shear"}
+
 #: The scenarios a case can belong to: the attachment solve (``cupflow solve``, the sweeps'
-#: default) and a point of a design's ballooning envelope (``cupflow envelope``, ``sweep
-#: --scenario envelope``).
-SCENARIOS = ("attachment", "envelope")
+#: default), a point of a design's ballooning envelope (``cupflow envelope``, ``sweep
+#: --scenario envelope``) and a pull at one load (``cupflow pull``, ``sweep --scenario
+#: pull-normal`` or ``pull-shear``).
+SCENARIOS = ("attachment", "envelope", *PULLS)
+
+
+@dataclass(frozen=True)
+class PullSettings:
+    """What a pull case is pulled with, part of its id: the Coulomb friction coefficient of the
+    lip, the mount's largest displacement and its first step in mm.  Plain data: the pull's
+    own check (:func:`cupflow.scenarios.pull.check_pull`) says which values it takes."""
+
+    mu: float
+    max_mm: float
+    step_mm: float
+
+    def params(self) -> dict[str, float]:
+        return {"mu": float(self.mu), "max_mm": float(self.max_mm), "step_mm": float(self.step_mm)}
+
 
 #: Hex digits kept from the SHA-256 digest (64 bits: collisions are negligible
 #: for any sweep of fewer than ~10^8 cases).
@@ -28,11 +50,22 @@ ID_LENGTH = 16
 
 
 def state_point(
-    design: Design, substrate: Substrate, load_kPa: float, fidelity: Fidelity, scenario: str = "attachment"
+    design: Design,
+    substrate: Substrate,
+    load_kPa: float,
+    fidelity: Fidelity,
+    scenario: str = "attachment",
+    pull: PullSettings | None = None,
 ) -> dict[str, Any]:
     """The dict a case id hashes; an attachment case's has no scenario key, so its id is the
-    one it had before scenarios existed."""
-    point = {
+    one it had before scenarios existed.  A pull case's holds its settings (``pull``, given
+    exactly for the pull scenarios)."""
+    if (scenario in PULLS) != (pull is not None):
+        raise SpecError(
+            f"scenario {scenario!r} with pull settings {pull!r}: the pull scenarios ({', '.join(PULLS)}) "
+            "take settings, the others none."
+        )
+    point: dict[str, Any] = {
         "design": design.params(),
         "substrate": substrate.params(),
         "load_kPa": float(load_kPa),
@@ -41,13 +74,20 @@ def state_point(
     }
     if scenario != "attachment":
         point["scenario"] = scenario
+    if pull is not None:
+        point["pull"] = pull.params()
     return point
 
 
 def case_id(
-    design: Design, substrate: Substrate, load_kPa: float, fidelity: Fidelity, scenario: str = "attachment"
+    design: Design,
+    substrate: Substrate,
+    load_kPa: float,
+    fidelity: Fidelity,
+    scenario: str = "attachment",
+    pull: PullSettings | None = None,
 ) -> str:
     """The 16-hex-digit id of one case."""
-    point = state_point(design, substrate, load_kPa, fidelity, scenario)
+    point = state_point(design, substrate, load_kPa, fidelity, scenario, pull)
     text = json.dumps(point, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:ID_LENGTH]

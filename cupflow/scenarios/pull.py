@@ -27,6 +27,7 @@ from cupflow.freefem.runner import Workdir
 from cupflow.mesh import build_mesh
 from cupflow.model.design import Design, Substrate
 from cupflow.model.fidelity import Fidelity
+from cupflow.model.ids import PULLS
 from cupflow.model.loads import check_loads
 from cupflow.model.result import LoadResult
 
@@ -50,6 +51,9 @@ ENDINGS = {
 
 #: Endings that are a detachment.
 DETACHED = frozenset({"seal_open", "sliding"})
+
+if set(PULLS.values()) != set(DIRECTIONS):
+    raise ImportError(f"the pull scenarios' directions {PULLS} are not the pull's, {sorted(DIRECTIONS)}")
 
 
 @dataclass
@@ -133,8 +137,7 @@ def check_direction(direction: str) -> tuple[float, float, float]:
     return DIRECTIONS[direction]
 
 
-def pull(
-    design: Design,
+def check_pull(
     substrate: Substrate,
     load: float,
     direction: str = "normal",
@@ -142,14 +145,10 @@ def pull(
     fidelity: Fidelity | None = None,
     max_mm: float = DEFAULT_MAX_MM,
     step_mm: float = DEFAULT_STEP_MM,
-    workdir: str | os.PathLike[str] | None = None,
-    keep: str | os.PathLike[str] | None = None,
-    templates: str | os.PathLike[str] | None = None,
-    timeout: float | None = None,
-) -> Pull:
-    """Actuate ``design`` to ``load`` (kPa) and pull its mount along ``direction`` until it
-    detaches or has moved ``max_mm``."""
-    vec = check_direction(direction)
+) -> tuple[float, Fidelity]:
+    """Refuse what :func:`pull` cannot take, before anything is meshed (each message names the
+    value and what is allowed); return the load as checked and the fidelity for the substrate."""
+    check_direction(direction)
     if substrate.kind != "rigid":
         raise DesignError(
             f"pull on the {substrate.kind!r} substrate is not available: the contact is with the rigid "
@@ -169,6 +168,27 @@ def pull(
         raise DesignError(f"--mu {mu!r} must be a friction coefficient from 0 to 10.")
     if mu == 0.0:
         raise DesignError("--mu 0 leaves the pulled lip no grip at all; give a positive friction coefficient.")
+    return p, fidelity
+
+
+def pull(
+    design: Design,
+    substrate: Substrate,
+    load: float,
+    direction: str = "normal",
+    mu: float = DEFAULT_MU,
+    fidelity: Fidelity | None = None,
+    max_mm: float = DEFAULT_MAX_MM,
+    step_mm: float = DEFAULT_STEP_MM,
+    workdir: str | os.PathLike[str] | None = None,
+    keep: str | os.PathLike[str] | None = None,
+    templates: str | os.PathLike[str] | None = None,
+    timeout: float | None = None,
+) -> Pull:
+    """Actuate ``design`` to ``load`` (kPa) and pull its mount along ``direction`` until it
+    detaches or has moved ``max_mm``."""
+    p, fidelity = check_pull(substrate, load, direction, mu, fidelity, max_mm, step_mm)
+    vec = DIRECTIONS[direction]
     contact = ContactOptions(mu=float(mu))
     path = PullPath(
         direction=vec,

@@ -16,7 +16,7 @@ import numpy as np
 
 from cupflow.model.design import DESIGN_COLUMNS, Design, Substrate
 from cupflow.model.fidelity import Fidelity
-from cupflow.model.ids import case_id
+from cupflow.model.ids import PullSettings, case_id
 from cupflow.model.result import LoadResult, SolveReport
 from cupflow.version import MODEL_VERSION, __version__
 
@@ -25,10 +25,21 @@ SCHEMA_NAME = "cupflow-results"
 
 #: 2: the ``scenario`` column and an envelope's ``p_crit_kPa`` and ``limit_kPa``; a version-1 file
 #: reads as attachment cases, and an append to it adds the columns and raises its version.
-SCHEMA_VERSION = 2
+#: 3: a pull's settings (``mu``, ``max_pull_mm``, ``pull_step_mm``) and answer (``max_force_N``,
+#: ``detached_at_mm``, ``pull_end``, ``gap_x_mm``, ``gap_y_mm``, ``pull_curve``); a version-1 or
+#: -2 file reads with them missing, and an append adds them and raises its version.
+SCHEMA_VERSION = 3
 
 #: The status of an envelope's load past its limit point: not a failure, the end of its curve.
 BEYOND_LIMIT = "beyond_limit"
+
+#: The status of a pull whose cup is not attached once actuated (its seal open): an answer, not a
+#: failure, and no force to pull against.
+NOT_ATTACHED = "not_attached"
+
+#: The statuses of a case that has its answer (the others are ``failed``: run again by
+#: ``--retry-failed``).
+ANSWERED = ("ok", BEYOND_LIMIT, NOT_ATTACHED)
 
 
 # (name, kind, unit).  kind: "str" (variable-length UTF-8), "f8" (NaN = missing),
@@ -63,6 +74,15 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("V0_mm3", "f8", "mm^3"),
     ("p_crit_kPa", "f8", "kPa"),
     ("limit_kPa", "f8", "kPa"),
+    ("mu", "f8", ""),
+    ("max_pull_mm", "f8", "mm"),
+    ("pull_step_mm", "f8", "mm"),
+    ("max_force_N", "f8", "N"),
+    ("detached_at_mm", "f8", "mm"),
+    ("pull_end", "str", ""),
+    ("gap_x_mm", "f8", "mm"),
+    ("gap_y_mm", "f8", "mm"),
+    ("pull_curve", "str", ""),
     ("iterations", "i8", ""),
     ("load_steps", "i8", ""),
     ("residual", "f8", ""),
@@ -120,14 +140,32 @@ COLUMN_DESCRIPTIONS: dict[str, str] = {
     "rim_fallback": "aniso, hyperelastic: rim size of the retry for loads the first mesh missed (NaN: none)",
     "element": "finite element: p2p1 (Taylor-Hood) or p2",
     "solver": "sparse direct solver",
-    "scenario": "attachment (the suction force at the load) or envelope (a point of the design's walk to ballooning)",
+    "scenario": "attachment (the suction force at the load), envelope (a point of the design's walk to "
+    "ballooning), pull-normal or pull-shear (the design actuated to the load on the rigid plane, then its "
+    "mount pulled straight off or sideways along x)",
     "p_crit_kPa": "envelope: the design's p_crit, where dF/dp reaches k times its small-load value (NaN otherwise)",
     "limit_kPa": "envelope: the last converged load before the design's limit point (NaN: none reached)",
-    "status": "ok, failed, or beyond_limit (an envelope's load past its limit point)",
+    "mu": "pull: Coulomb friction coefficient of the lip on the substrate (NaN otherwise)",
+    "max_pull_mm": "pull: the mount's largest displacement asked for (NaN otherwise)",
+    "pull_step_mm": "pull: the mount's first displacement step (NaN otherwise)",
+    "max_force_N": "pull: the largest force on the mount the cup resisted over its converged, sealed curve; "
+    "a lower bound when pull_end is max_displacement (NaN: not attached, failed, or no pull)",
+    "detached_at_mm": "pull: the mount's displacement at detachment, bracketed by halving the last step "
+    "(NaN: not detached)",
+    "pull_end": "pull: how it ended: seal_open or sliding (detached), max_displacement (still attached at "
+    "max_pull_mm), not_attached, or the code of its failure (empty for no pull)",
+    "gap_x_mm": "pull, seal_open or not_attached: x of the chamber rim's point where the gap opens (NaN otherwise)",
+    "gap_y_mm": "pull, seal_open or not_attached: y of the chamber rim's point where the gap opens (NaN otherwise)",
+    "pull_curve": "pull: its converged curve, a JSON object of equal-length lists (displacement_mm, force_N, "
+    "dP_kPa, dV_mm3, contact_area_mm2, slip_area_mm2, normal_N, open_nodes, touching_nodes, "
+    "wet_area_mm2; cupflow.scenarios.pull.PullPoint); empty when there is none",
+    "status": "ok, failed, beyond_limit (an envelope's load past its limit point) or not_attached (a pull "
+    "whose cup is not attached once actuated)",
     "reason": "why the case failed (empty when ok)",
-    "dV_mm3": "chamber volume change",
-    "dP_kPa": "chamber gauge pressure (negative: suction)",
-    "F_N": "attachment force -dP A (positive: suction holds the cup; negative: it pushes itself off)",
+    "dV_mm3": "chamber volume change (a pull: once actuated, its base in contact)",
+    "dP_kPa": "chamber gauge pressure (negative: suction; a pull: once actuated)",
+    "F_N": "attachment force -dP A (positive: suction holds the cup; negative: it pushes itself off; "
+    "a pull: once actuated, before the pull)",
     "V0_mm3": "chamber volume before actuation (A H4)",
     "iterations": "Newton iterations (0 for linear)",
     "load_steps": "load steps",
@@ -202,13 +240,15 @@ def case_record(
     loads_in_job: int = 1,
     host: str | None = None,
     scenario: str = "attachment",
+    pull: PullSettings | None = None,
 ) -> dict[str, Any]:
     """One row of the results file, as a plain dict (``None`` = missing).
 
-    Without ``result`` the case is recorded as failed with ``reason``.
+    Without ``result`` the case is recorded as failed with ``reason``.  A pull case
+    (``pull``: its settings) gets its settings' columns; its answer's are the caller's.
     """
     rec: dict[str, Any] = {
-        "case_id": case_id(design, substrate, load_kPa, fidelity, scenario),
+        "case_id": case_id(design, substrate, load_kPa, fidelity, scenario, pull),
         "design": design.label(),
         **design.params(),
         "substrate": substrate.kind,
@@ -236,6 +276,8 @@ def case_record(
         "timestamp": utcnow(),
         "extras": "",
     }
+    if pull is not None:
+        rec.update(mu=pull.mu, max_pull_mm=pull.max_mm, pull_step_mm=pull.step_mm)
     if result is not None:
         rec.update(
             status=result.status,

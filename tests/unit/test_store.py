@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import logging
 import math
@@ -15,8 +16,8 @@ import pytest
 import cupflow
 import cupflow.model.ids
 from cupflow import Design, Fidelity, LoadResult, SolveReport, Substrate, preset
-from cupflow.errors import StoreError
-from cupflow.model.ids import case_id
+from cupflow.errors import SpecError, StoreError
+from cupflow.model.ids import PullSettings, case_id
 from cupflow.store.journal import journal_path
 from cupflow.store.results import ResultsStore, export_csv, read_results, write_records
 from cupflow.store.schema import COLUMN_NAMES, SCHEMA_NAME, SCHEMA_VERSION, case_record
@@ -151,17 +152,62 @@ def test_mesh_columns_and_a_file_written_before_them(tmp_path):
     assert new["rim_size"].isna().all() and (new["rim_fallback"] == aniso.rim_fallback).all()
 
 
+#: The columns each schema version added.
+ADDED = {
+    2: ("scenario", "p_crit_kPa", "limit_kPa"),
+    3: (
+        "mu",
+        "max_pull_mm",
+        "pull_step_mm",
+        "max_force_N",
+        "detached_at_mm",
+        "pull_end",
+        "gap_x_mm",
+        "gap_y_mm",
+        "pull_curve",
+    ),
+}
+
+
+def _as_version(path, version):
+    """Make ``path`` as a cupflow of schema ``version`` wrote it: without the columns added since."""
+    with h5py.File(path, "a") as f:
+        for added, names in ADDED.items():
+            for name in names if added > version else ():
+                del f["cases"][name]
+        f.attrs["schema_version"] = version
+    journal_path(path).unlink()
+
+
+def _pulls(design: Design):
+    """A pull sweep's records of ``design``: ok at 9 kPa, not attached at 16 kPa."""
+    fid = Fidelity(name="hyperelastic", mesh_size=3.0)
+    ok = LoadResult(9.0, "ok", dV_mm3=1.0, dP_kPa=-2.0, F_N=0.2, V0_mm3=design.V0)
+    common = {"scenario": "pull-normal", "pull": PullSettings(0.5, 5.0, 0.1)}
+    return [
+        dict(
+            case_record(design, Substrate(), fid, 9.0, ok, **common),
+            max_force_N=0.31,
+            detached_at_mm=0.45,
+            pull_end="seal_open",
+            pull_curve=json.dumps({"displacement_mm": [0.0, 0.4], "force_N": [0.0, 0.31]}),
+        ),
+        dict(
+            case_record(design, Substrate(), fid, 16.0, ok, status="not_attached", reason="not attached", **common),
+            pull_end="not_attached",
+            gap_x_mm=4.0,
+            gap_y_mm=0.5,
+        ),
+    ]
+
+
 def test_a_version_1_file_reads_as_attachment_cases_and_an_append_raises_its_version(tmp_path):
     """Schema 2 added the scenario, p_crit_kPa and limit_kPa columns: a version-1 file (without
     them) reads, its rows attachment cases with no p_crit; appending adds the columns and the
     version, and its case ids stay those of attachment cases."""
     path = tmp_path / "r.h5"
     write_records(path, _records(preset("design1")))
-    with h5py.File(path, "a") as f:  # as a cupflow of schema 1 wrote it
-        for name in ("scenario", "p_crit_kPa", "limit_kPa"):
-            del f["cases"][name]
-        f.attrs["schema_version"] = 1
-    journal_path(path).unlink()
+    _as_version(path, 1)
     df = read_results(path)
     assert (df["scenario"] == "attachment").all() and df["p_crit_kPa"].isna().all()
     lin = Fidelity(name="linear")
@@ -169,13 +215,72 @@ def test_a_version_1_file_reads_as_attachment_cases_and_an_append_raises_its_ver
     env = [dict(r, scenario="envelope", p_crit_kPa=7.0) for r in _records(preset("design2"))]
     write_records(path, env)
     with h5py.File(path) as f:
-        assert f.attrs["schema_version"] == SCHEMA_VERSION == 2
+        assert f.attrs["schema_version"] == SCHEMA_VERSION == 3
     df = read_results(path)
     assert list(df["scenario"]) == ["attachment"] * 3 + ["envelope"] * 3
     assert df["p_crit_kPa"].iloc[:3].isna().all() and (df["p_crit_kPa"].iloc[3:] == 7.0).all()
     # an envelope case has an id of its own at the same design, load and fidelity
     d, sub = preset("design1"), Substrate()
     assert case_id(d, sub, 16.0, lin, "envelope") != case_id(d, sub, 16.0, lin)
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_an_older_file_reads_without_the_pull_columns_and_an_append_of_pulls_raises_its_version(tmp_path, version):
+    """Schema 3 added a pull's settings and answer: a version-1 or -2 file reads with them missing
+    (NaN, empty), its rows as they were; appending pulls adds the columns, described, and the
+    version; the pulls read back with their answers, the older rows still without."""
+    path = tmp_path / "r.h5"
+    write_records(path, _records(preset("design1")))
+    _as_version(path, version)
+    before = read_results(path)
+    assert before[["mu", "max_force_N", "detached_at_mm", "gap_x_mm"]].isna().all().all()
+    assert (before["pull_end"] == "").all() and (before["pull_curve"] == "").all()
+    write_records(path, _pulls(preset("design2")))
+    with h5py.File(path) as f:
+        assert f.attrs["schema_version"] == SCHEMA_VERSION
+        assert "largest force on the mount" in f["cases"]["max_force_N"].attrs["description"]
+        assert f["cases"]["max_force_N"].attrs["units"] == "N"
+    df = read_results(path)
+    assert list(df["case_id"].iloc[:3]) == list(before["case_id"])
+    assert list(df["scenario"]) == ["attachment"] * 3 + ["pull-normal"] * 2
+    assert list(df["status"].iloc[3:]) == ["ok", "not_attached"]
+    assert df["max_force_N"].iloc[3] == 0.31 and math.isnan(df["max_force_N"].iloc[4])
+    assert (df["mu"].iloc[3:] == 0.5).all() and (df["max_pull_mm"].iloc[3:] == 5.0).all()
+    assert list(df["pull_end"]) == [""] * 3 + ["seal_open", "not_attached"]
+    assert (df["gap_x_mm"].iloc[4], df["gap_y_mm"].iloc[4]) == (4.0, 0.5)
+    assert json.loads(df["pull_curve"].iloc[3])["force_N"] == [0.0, 0.31]
+    assert df[["mu", "max_force_N"]].iloc[:3].isna().all().all()
+
+
+def test_a_pull_case_has_an_id_of_its_own_for_each_setting_and_the_others_keep_theirs():
+    """An attachment case hashes what it hashed before scenarios existed (its state point, hashed
+    here by hand), an envelope case adds its scenario, a pull case its scenario and settings."""
+    d, sub, fid = preset("design1"), Substrate(), Fidelity(name="hyperelastic")
+    point = {
+        "design": d.params(),
+        "substrate": sub.params(),
+        "load_kPa": 16.0,
+        "fidelity": fid.params(),
+        "model_version": cupflow.MODEL_VERSION,
+    }
+
+    def digest(p):
+        return hashlib.sha256(json.dumps(p, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+    assert case_id(d, sub, 16.0, fid) == digest(point)
+    assert case_id(d, sub, 16.0, fid, "envelope") == digest({**point, "scenario": "envelope"})
+    pulled = PullSettings(0.5, 5.0, 0.1)
+    assert case_id(d, sub, 16.0, fid, "pull-shear", pulled) == digest(
+        {**point, "scenario": "pull-shear", "pull": {"mu": 0.5, "max_mm": 5.0, "step_mm": 0.1}}
+    )
+    variants = [("pull-normal", pulled), ("pull-shear", pulled)]
+    variants += [("pull-normal", PullSettings(*s)) for s in ((0.8, 5.0, 0.1), (0.5, 2.0, 0.1), (0.5, 5.0, 0.05))]
+    ids = {case_id(d, sub, 16.0, fid, scenario, s) for scenario, s in variants}
+    assert len(ids) == 5 and case_id(d, sub, 16.0, fid) not in ids
+    with pytest.raises(SpecError, match="take settings"):
+        case_id(d, sub, 16.0, fid, "pull-normal")
+    with pytest.raises(SpecError, match="take settings"):
+        case_id(d, sub, 16.0, fid, "attachment", pulled)
 
 
 def test_a_rerun_supersedes_the_old_record(tmp_path):
