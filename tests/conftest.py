@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
+import os
 from pathlib import Path
 
 import pytest
@@ -72,6 +74,21 @@ def two_fidelity_records(linear, hyperelastic, load=16.0, *, failed=()):
         fid = LINEAR if name == "linear" else HYPERELASTIC
         recs.append(case_record(numbered_design(i), Substrate(), fid, load, None, reason="timed out"))
     return recs
+
+
+@pytest.fixture
+def fake(monkeypatch: pytest.MonkeyPatch, request: pytest.FixtureRequest):
+    """``fake(name)``: the fake solver ``name`` of the requesting test module, which the spawned
+    workers of a sweep import by the module's name to unpickle it."""
+    here = Path(request.path).parent
+
+    def use(name: str):
+        path = [str(here), str(Path(__file__).parents[1]), os.environ.get("PYTHONPATH", "")]
+        monkeypatch.setenv("PYTHONPATH", os.pathsep.join(path))
+        monkeypatch.syspath_prepend(str(here))
+        return getattr(importlib.import_module(request.module.__name__), name)
+
+    return use
 
 
 @pytest.fixture(scope="session")

@@ -147,19 +147,6 @@ def ranked_spec(tmp_path):
     return p
 
 
-@pytest.fixture
-def fake(monkeypatch):
-    def use(name: str = "fake_solve"):
-        # spawned workers must find this module to unpickle its solver
-        monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(HERE), str(ROOT), os.environ.get("PYTHONPATH", "")]))
-        monkeypatch.syspath_prepend(str(HERE))
-        import test_sweep
-
-        return getattr(test_sweep, name)
-
-    return use
-
-
 # Plans and samples ----------------------------------------------------------------------------
 
 
