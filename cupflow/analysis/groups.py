@@ -19,6 +19,7 @@ import pandas as pd
 from cupflow.errors import SpecError
 from cupflow.model.design import DESIGN_COLUMNS
 from cupflow.model.fidelity import SETTINGS, mesh_label
+from cupflow.model.ids import PULLS
 
 #: Fidelities, most accurate first.
 FIDELITY_ORDER = ("hyperelastic", "linear")
@@ -28,6 +29,9 @@ SUBSTRATE_ORDER = ("rigid", "soft")
 
 #: The columns that tell one mesh from another (with the fidelity and the substrate).
 MESH_COLUMNS = ("mesh_size", "channel_size", "edge_size", "edge_mesh", "rim_size", "element")
+
+#: The columns of a pull's settings: the cases of a selection are pulled with one of them.
+PULL_SETTINGS = ("mu", "max_pull_mm", "pull_step_mm")
 
 _TOL = 1e-9
 
@@ -151,6 +155,13 @@ class Selection:
     others: tuple[Group, ...] = field(default_factory=tuple)
     scenario: str = "attachment"
     other_scenarios: dict[str, int] = field(default_factory=dict)  # cases of the scenarios left out
+    pull: dict[str, float] | None = None  # a pull scenario's settings (PULL_SETTINGS)
+    other_pulls: tuple[str, ...] = ()  # notes on the pull settings left out
+
+    @property
+    def force(self) -> str:
+        """The column the designs are ranked by: the force a pull resisted, else F."""
+        return "F_N" if self.pull is None else "max_force_N"
 
     @property
     def substrate(self) -> str:
@@ -171,17 +182,30 @@ class Selection:
         ok = self.cases[self.cases["status"] == "ok"]
         return ok.drop_duplicates([*DESIGN_COLUMNS, "p_in_kPa"], keep="last")
 
-    def describe(self) -> str:
-        """``rigid substrate, linear fidelity, mesh 4 / 1.5 mm``: what a header or title names."""
-        return f"{self.substrate} substrate, {self.fidelity} fidelity, mesh {self.mesh}"
+    def describe(self, pull: bool = True) -> str:
+        """``rigid substrate, linear fidelity, mesh 4 / 1.5 mm``: what a header or title names,
+        and (``pull``) a pull's :attr:`pulled`."""
+        text = f"{self.substrate} substrate, {self.fidelity} fidelity, mesh {self.mesh}"
+        return f"{text}, {self.pulled}" if pull and self.pulled else text
+
+    @property
+    def pulled(self) -> str:
+        """``normal pull at mu 0.5 (to 5 mm, first step 0.1 mm)``: a pull's direction and settings
+        ("" for the other scenarios)."""
+        if self.pull is None:
+            return ""
+        return (
+            f"{PULLS[self.scenario]} pull at mu {self.pull['mu']:g} (to {self.pull['max_pull_mm']:g} mm, "
+            f"first step {self.pull['pull_step_mm']:g} mm)"
+        )
 
     @property
     def note(self) -> str | None:
         """One line naming the groups and scenarios left out, or None when there were none."""
-        notes = [left_out_note(self.others, self.group)]
+        notes = [left_out_note(self.others, self.group), *self.other_pulls]
         notes += [
             f"also in the file: {n} {name} case(s), left out"
-            + ("; `cupflow rank FILE --margin F` ranks the envelopes" if name == "envelope" else "")
+            + (f"; {_how_to_rank(name)}" if _how_to_rank(name) else "")
             for name, n in self.other_scenarios.items()
         ]
         text = "; ".join(n for n in notes if n)
@@ -202,6 +226,15 @@ class Selection:
                 f"{', '.join(f'{v:g}' for v in loads)} kPa."
             )
         return ok[np.abs(ok["p_in_kPa"] - hit[0]) <= 1e-6 * max(1.0, abs(load))], float(hit[0])
+
+
+def _how_to_rank(scenario: str) -> str:
+    """The command that ranks a scenario's cases ("" for the attachment's)."""
+    if scenario == "envelope":
+        return "`cupflow rank FILE --margin F` ranks the envelopes"
+    if scenario in PULLS:
+        return f"`cupflow rank FILE --scenario {scenario}` ranks the pulls, `cupflow plot pulls` draws them"
+    return ""
 
 
 def left_out_note(others: tuple[Group, ...] | list[Group], chosen: Group, limit: int = 3) -> str | None:
@@ -260,11 +293,14 @@ def choose(
     mesh: str | None = None,
     ok_only: bool = True,
     scenario: str = "attachment",
+    mu: float | None = None,
 ) -> Selection:
     """The cases of one scenario, substrate, fidelity and mesh of ``df``.
 
     Only the cases of ``scenario`` take part (the attachment solves by default; an
-    envelope's points are never ranked as attachment forces).
+    envelope's points are never ranked as attachment forces).  A pull scenario's cases
+    are those of one setting (:func:`one_pull_setting`: the friction ``mu``, needed when
+    the file holds several).
 
     Each left out (None) is the most accurate present among the groups with ok cases
     (all groups with ``ok_only=False`` when none has one): the rigid substrate over the
@@ -274,15 +310,24 @@ def choose(
     """
     counts = df["scenario"].value_counts().to_dict() if "scenario" in df and len(df) else {}
     if counts and scenario not in counts:
-        hint = " (`cupflow rank FILE --margin F` ranks envelopes)" if "envelope" in counts else ""
+        hints = [_how_to_rank(str(k)) for k in counts if _how_to_rank(str(k))]
         raise SpecError(
             f"the results hold no {scenario} cases; they hold {', '.join(f'{n} {k}' for k, n in counts.items())}"
-            + hint
+            + (f" ({'; '.join(hints)})" if hints else "")
             + "."
         )
     if counts:
         df = df[df["scenario"] == scenario]
     elsewhere = {str(k): int(n) for k, n in counts.items() if k != scenario}
+    pull: dict[str, float] | None = None
+    other_pulls: tuple[str, ...] = ()
+    if scenario in PULLS:
+        df, pull, other_pulls = one_pull_setting(df, scenario, mu)
+    elif mu is not None:
+        raise SpecError(
+            f"--mu {mu:g} picks the friction of pull cases: give it with --scenario {' or '.join(PULLS)} "
+            f"(the scenario is {scenario})."
+        )
     every = groups(df)
     candidates = [g for g in every if g.n_ok] or ([] if ok_only else every)
     if not candidates:
@@ -308,4 +353,63 @@ def choose(
     labels = mesh_labels(df)
     mask = (df["substrate"] == chosen.substrate) & (df["fidelity"] == chosen.fidelity) & (labels == chosen.mesh)
     others = tuple(g for g in every if g != chosen)
-    return Selection(df[mask], chosen, others, scenario, elsewhere)
+    return Selection(df[mask], chosen, others, scenario, elsewhere, pull, other_pulls)
+
+
+def one_pull_setting(
+    df: pd.DataFrame, scenario: str, mu: float | None = None
+) -> tuple[pd.DataFrame, dict[str, float] | None, tuple[str, ...]]:
+    """The pull cases of ``df`` pulled with one setting, the setting, and notes on the others.
+
+    The friction is ``mu``, or the only one present (several, and none given, are refused:
+    no friction is more accurate than another).  Of that friction's walks, the one with ok
+    cases, the finest first step and then the longest travel is taken.
+    """
+    if df.empty or df["mu"].isna().all():
+        return df, None, ()
+    present = sorted(float(v) for v in df["mu"].dropna().unique())
+    listed = ", ".join(f"{v:g}" for v in present)
+    if mu is None:
+        if len(present) > 1:
+            raise SpecError(f"the {scenario} cases were pulled at mu {listed}; choose one with --mu.")
+        mu = present[0]
+    hits = [v for v in present if abs(v - mu) <= 1e-9 * max(1.0, abs(mu))]
+    if not hits:
+        raise SpecError(f"no {scenario} cases at mu {mu:g}; they were pulled at mu {listed}.")
+    notes = []
+    others = df[df["mu"] != hits[0]]
+    if len(others):
+        notes.append(f"also in the file: {len(others)} {scenario} case(s) at another mu, left out; choose with --mu")
+    rows = df[df["mu"] == hits[0]]
+    walks = (
+        rows.assign(ok=rows["status"] == "ok")
+        .groupby(["pull_step_mm", "max_pull_mm"], dropna=False)["ok"]
+        .agg(["size", "sum"])
+        .reset_index()
+    )
+    walks = walks.assign(has_ok=walks["sum"] > 0).sort_values(
+        ["has_ok", "pull_step_mm", "max_pull_mm"], ascending=[False, True, False], kind="mergesort"
+    )
+    step, travel = walks["pull_step_mm"].iloc[0], walks["max_pull_mm"].iloc[0]
+    for _, w in walks.iloc[1:].iterrows():
+        notes.append(
+            f"also in the file: {int(w['size'])} {scenario} case(s) at mu {hits[0]:g} pulled to "
+            f"{w['max_pull_mm']:g} mm in first steps of {w['pull_step_mm']:g} mm, left out (the finest step, "
+            "then the longest travel, is taken)"
+        )
+    chosen = rows[(rows["pull_step_mm"] == step) & (rows["max_pull_mm"] == travel)]
+    setting = {"mu": float(hits[0]), "max_pull_mm": float(travel), "pull_step_mm": float(step)}
+    return chosen, setting, tuple(notes)
+
+
+def pull_scenario(df: pd.DataFrame) -> str:
+    """The one pull scenario of ``df`` (a file of pulls in one direction); refused when it holds
+    none or both."""
+    present = [s for s in PULLS if "scenario" in df and (df["scenario"] == s).any()]
+    if len(present) != 1:
+        held = ", ".join(f"{n} {k}" for k, n in df["scenario"].value_counts().items()) if len(df) else "no cases"
+        raise SpecError(
+            f"the results hold {'both pull directions' if present else 'no pull cases'} ({held}); "
+            + ("choose one with --scenario." if present else "sweep them with --scenario pull-normal or pull-shear.")
+        )
+    return present[0]

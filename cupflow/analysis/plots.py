@@ -29,7 +29,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
 
-from cupflow.analysis.groups import Selection
+from cupflow.analysis.groups import Selection, pull_scenario
 from cupflow.analysis.rank import (
     Pairing,
     display_name,
@@ -40,6 +40,7 @@ from cupflow.analysis.rank import (
     selection,
 )
 from cupflow.errors import SpecError
+from cupflow.model.ids import PULLS
 
 FORMATS = (".png", ".svg", ".pdf")
 
@@ -157,6 +158,7 @@ def parallel(
         raise SpecError(f"--top {top}: give 0 or more designs to highlight.")
     edges = parse_bands(bands)
     sel = selection(data, substrate, fidelity, mesh)
+    _not_pulls(sel, "parallel")
     at, load_v = sel.at_load(load)
     at = at.sort_values(["F_N", "case_id"], ascending=[True, False], kind="mergesort")  # worst first, best last
     n = len(at)
@@ -346,48 +348,10 @@ def loads(
     at the largest load; one substrate, fidelity and mesh.  The legend names every design,
     best (at the largest load) first."""
     sel = selection(data, substrate, fidelity, mesh)
-    if not designs:
-        if not top:
-            raise SpecError("name the designs (like design1,design2) or ask for the best ones (--top 3).")
-        table = rank(sel, top=top)
-        series = {
-            f"{int(r['rank'])}. {display_name(r)}": same_design(sel.ok, r) for r in table.to_dict(orient="records")
-        }
-    else:
-        ok = sel.ok
-        if ok.empty:
-            raise SpecError(f"the results hold no ok cases for {sel.describe()}.")
-        matched = match_designs(ok, designs)
-        series = {}
-        for name, rows in matched.items():
-            first = rows.iloc[0].to_dict()
-            shown = display_name(first)
-            series[shown if name == str(first["design"]) or name in shown else f"{name} ({shown})"] = rows
+    _not_pulls(sel, "loads")
     ax = ax or new_axes((7.0, 4.6))
-    top_load = float(sel.ok["p_in_kPa"].max())
-
-    def at_top(rows: pd.DataFrame) -> float:
-        hit = rows[np.abs(rows["p_in_kPa"] - top_load) <= 1e-6 * top_load]["F_N"]
-        return float(hit.iloc[0]) if len(hit) else -np.inf
-
-    order = sorted(series, key=lambda s: -at_top(series[s]))
-    tab10 = matplotlib.colormaps["tab10"]
-    for i, name in enumerate(order):
-        grp = series[name].sort_values("p_in_kPa")
-        ax.plot(
-            grp["p_in_kPa"],
-            grp["F_N"],
-            marker=_MARKERS[i % len(_MARKERS)],
-            color=tab10(i % 10),
-            lw=1.6,
-            ms=5,
-            label=name,
-            zorder=3,
-        )
+    _load_lines(ax, sel, _series(sel, designs, top))
     ax.axhline(0.0, color="0.35", lw=0.9, zorder=2)
-    stored = np.sort(sel.ok["p_in_kPa"].unique())
-    if len(stored) <= 12:
-        ax.set_xticks(stored, [f"{v:g}" for v in stored])
     ax.annotate(
         "F > 0: suction holds",
         (1.0, 0.0),
@@ -414,6 +378,113 @@ def loads(
     ax.set_ylabel("attachment force F (N)")
     ax.set_title(f"Attachment force F against input pressure\n{sel.describe()}{_fidelity_words(sel)}", fontsize=10)
     ax.legend(fontsize=8, loc="best", title="design (best first)", title_fontsize=8)
+    ax.grid(alpha=0.3)
+    return ax
+
+
+def _not_pulls(sel: Selection, kind: str) -> None:
+    if sel.pull is not None:
+        raise SpecError(
+            f"plot {kind} draws attachment forces F; these are {sel.scenario} cases: `cupflow plot pulls` draws "
+            "the force they resisted."
+        )
+
+
+def _series(sel: Selection, designs: list[str] | None, top: int | None) -> dict[str, pd.DataFrame]:
+    """The ok rows of each named design (label or preset), or of the ``top`` best at the
+    largest load (:func:`rank`), by legend label."""
+    if not designs:
+        if not top:
+            raise SpecError("name the designs (like design1,design2) or ask for the best ones (--top 3).")
+        table = rank(sel, top=top)
+        return {f"{int(r['rank'])}. {display_name(r)}": same_design(sel.ok, r) for r in table.to_dict(orient="records")}
+    ok = sel.ok
+    if ok.empty:
+        raise SpecError(f"the results hold no ok cases for {sel.describe()}.")
+    series = {}
+    for name, rows in match_designs(ok, designs).items():
+        first = rows.iloc[0].to_dict()
+        shown = display_name(first)
+        series[shown if name == str(first["design"]) or name in shown else f"{name} ({shown})"] = rows
+    return series
+
+
+def _load_lines(ax: Axes, sel: Selection, series: dict[str, pd.DataFrame]) -> list[tuple[str, Any]]:
+    """One line per design of ``series``: the selection's force against the load, best at the
+    largest load first; the stored loads as ticks when there are few.  Returns each line's
+    label and colour, in that order."""
+    force = sel.force
+    top_load = float(sel.ok["p_in_kPa"].max())
+
+    def at_top(rows: pd.DataFrame) -> float:
+        hit = rows[np.abs(rows["p_in_kPa"] - top_load) <= 1e-6 * top_load][force]
+        return float(hit.iloc[0]) if len(hit) else -np.inf
+
+    order = sorted(series, key=lambda s: -at_top(series[s]))
+    tab10 = matplotlib.colormaps["tab10"]
+    drawn = []
+    for i, name in enumerate(order):
+        grp = series[name].sort_values("p_in_kPa")
+        colour = tab10(i % 10)
+        ax.plot(
+            grp["p_in_kPa"],
+            grp[force],
+            marker=_MARKERS[i % len(_MARKERS)],
+            color=colour,
+            lw=1.6,
+            ms=5,
+            label=name,
+            zorder=3,
+        )
+        drawn.append((name, colour))
+    stored = np.sort(sel.ok["p_in_kPa"].unique())
+    if len(stored) <= 12:
+        ax.set_xticks(stored, [f"{v:g}" for v in stored])
+    return drawn
+
+
+def pulls(
+    data: pd.DataFrame | Selection,
+    designs: list[str] | None = None,
+    ax: Axes | None = None,
+    *,
+    top: int | None = None,
+    scenario: str | None = None,
+    mu: float | None = None,
+    substrate: str | None = None,
+    fidelity: str | None = None,
+    mesh: str | None = None,
+) -> Axes:
+    """The largest force each design resisted in its pull against the actuation load, one line
+    per named design (label or preset), or the ``top`` best at the largest load; one pull
+    scenario and setting (``scenario``: default the table's one pull direction).  A load where
+    the cup was still attached at the largest displacement (a lower bound) has an open marker."""
+    if isinstance(data, pd.DataFrame):
+        scenario = scenario or pull_scenario(data)
+    sel = selection(data, substrate, fidelity, mesh, scenario=scenario, mu=mu)
+    if sel.pull is None:
+        raise SpecError(
+            f"plot pulls draws pull cases (sweep --scenario pull-normal or pull-shear); these are {sel.scenario} cases."
+        )
+    ax = ax or new_axes((7.0, 4.6))
+    series = _series(sel, designs, top)
+    held = 0
+    for name, colour in _load_lines(ax, sel, series):
+        rows = series[name][series[name]["pull_end"] == "max_displacement"]
+        ax.plot(rows["p_in_kPa"], rows["max_force_N"], "o", mfc="white", mec=colour, ms=7, zorder=4, label="_held")
+        held += len(rows)
+    ax.axhline(0.0, color="0.35", lw=0.9, zorder=2)
+    ax.set_xlabel("actuation load p_in (kPa)")
+    ax.set_ylabel(f"largest {PULLS[sel.scenario]} force resisted (N)")
+    ax.set_title(
+        f"Pull-off: the force resisted against the actuation load\n{sel.describe(pull=False)}\n{sel.pulled}",
+        fontsize=9,
+    )
+    handles, _ = ax.get_legend_handles_labels()
+    if held:
+        label = f"still attached at {sel.pull['max_pull_mm']:g} mm (a lower bound)"
+        handles.append(Line2D([], [], color="0.4", ls="none", marker="o", mfc="white", ms=7, label=label))
+    ax.legend(handles=handles, fontsize=8, loc="best", title="design (best first)", title_fontsize=8)
     ax.grid(alpha=0.3)
     return ax
 
@@ -541,6 +612,7 @@ def plot_file(kind: str, data: Any, out: str | Path, *, dpi: int = 150, **option
         "loads": loads,
         "substrates": substrates,
         "envelopes": envelopes,
+        "pulls": pulls,
     }
     try:
         func = funcs[kind]

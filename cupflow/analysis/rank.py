@@ -13,20 +13,29 @@ from cupflow.errors import SpecError
 from cupflow.model.design import DESIGN_COLUMNS, PRESETS, Design
 from cupflow.model.fidelity import DESCRIPTIONS
 
+#: The first columns of every ranking: the place, the design and its group.
+_PLACE = ("rank", "design", *DESIGN_COLUMNS, "substrate", "fidelity", "mesh", "mesh_size")
+
 #: Columns of a ranking, in order.
-RANK_COLUMNS = (
-    "rank",
-    "design",
-    *DESIGN_COLUMNS,
-    "substrate",
-    "fidelity",
-    "mesh",
-    "mesh_size",
+RANK_COLUMNS = (*_PLACE, "p_in_kPa", "F_N", "dP_kPa", "dV_mm3", "case_id")
+
+#: Columns of a ranking of pulls, in order: by the force resisted, max_force_N.
+PULL_RANK_COLUMNS = (
+    *_PLACE,
+    "scenario",
+    "mu",
     "p_in_kPa",
+    "max_force_N",
+    "detached_at_mm",
+    "pull_end",
     "F_N",
-    "dP_kPa",
-    "dV_mm3",
     "case_id",
+)
+
+#: What a pull's ranking is by, in a line (docs/model.md, "Contact, seal and pull-off").
+PULL_FORCE = (
+    "max_force_N: the largest force on the mount the cup resisted before it let go "
+    "(pull_end max_displacement: still attached at the largest displacement, a lower bound)."
 )
 
 #: What the sign of F means, in a line (docs/model.md, section 1).
@@ -54,16 +63,22 @@ def selection(
     substrate: str | None = None,
     fidelity: str | None = None,
     mesh: str | None = None,
+    *,
+    scenario: str | None = None,
+    mu: float | None = None,
 ) -> Selection:
-    """``data`` itself if it is a :class:`Selection`, else its group of that substrate, fidelity
-    and mesh (each left out: the most accurate present, :func:`cupflow.analysis.groups.choose`)."""
+    """``data`` itself if it is a :class:`Selection`, else its group of that scenario (default:
+    the attachment), substrate, fidelity and mesh (each left out: the most accurate present,
+    :func:`cupflow.analysis.groups.choose`)."""
     if isinstance(data, Selection):
-        given = {"substrate": substrate, "fidelity": fidelity, "mesh": mesh}
+        given = {"substrate": substrate, "fidelity": fidelity, "mesh": mesh, "scenario": scenario}
         for name, value in given.items():
             if value is not None and value != getattr(data, name):
                 raise SpecError(f"{name} {value!r} differs from the selection's, {getattr(data, name)!r}.")
+        if mu is not None and (data.pull is None or abs(data.pull["mu"] - mu) > 1e-9 * max(1.0, abs(mu))):
+            raise SpecError(f"mu {mu:g} differs from the selection's pull settings, {data.pull!r}.")
         return data
-    return choose(data, substrate=substrate, fidelity=fidelity, mesh=mesh)
+    return choose(data, substrate=substrate, fidelity=fidelity, mesh=mesh, scenario=scenario or "attachment", mu=mu)
 
 
 def header(sel: Selection, load_kPa: float | None = None, n_designs: int | None = None) -> str:
@@ -84,16 +99,26 @@ def rank(
     top: int | None = 10,
 ) -> pd.DataFrame:
     """Designs ranked by F at one load, best first: one row per design, of one substrate,
-    fidelity and mesh (:func:`selection`).  Ties of F are broken by ``case_id``."""
+    fidelity and mesh (:func:`selection`); pull cases by the force they resisted
+    (``max_force_N``, :data:`PULL_RANK_COLUMNS`).  Ties are broken by ``case_id``."""
     if top is not None and top < 1:
         raise SpecError(f"--top {top}: give at least 1.")
-    at, _ = selection(data, substrate, fidelity, mesh).at_load(load)
-    at = at.sort_values(["F_N", "case_id"], ascending=[False, True], kind="mergesort")
+    sel = selection(data, substrate, fidelity, mesh)
+    at, _ = sel.at_load(load)
+    at = at.sort_values([sel.force, "case_id"], ascending=[False, True], kind="mergesort")
     if top is not None:
         at = at.head(top)
     out = at.assign(mesh=mesh_labels(at)).reset_index(drop=True)
     out.insert(0, "rank", np.arange(1, len(out) + 1))
-    return out[list(RANK_COLUMNS)]
+    return out[list(RANK_COLUMNS if sel.pull is None else PULL_RANK_COLUMNS)]
+
+
+def unranked(sel: Selection, load: float) -> dict[str, int]:
+    """The cases of ``sel`` at ``load`` that have no force to rank, by status (``not_attached``,
+    ``failed``): what a ranking of pulls leaves out."""
+    cases = sel.cases[np.abs(sel.cases["p_in_kPa"] - load) <= 1e-6 * max(1.0, abs(load))]
+    counts = cases.loc[cases["status"] != "ok", "status"].value_counts()
+    return {str(k): int(n) for k, n in sorted(counts.items())}
 
 
 def rank_json(table: pd.DataFrame) -> list[dict[str, Any]]:

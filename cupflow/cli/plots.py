@@ -6,8 +6,9 @@ import click
 
 from cupflow.cli import main
 from cupflow.cli.common import design_from_options, design_options, friendly
-from cupflow.cli.results import library_messages, note, selection_options
+from cupflow.cli.results import MU, library_messages, note, selection_options
 from cupflow.model.fidelity import FIDELITIES
+from cupflow.model.ids import PULLS
 
 _RESULTS = click.argument("results", type=click.Path(dir_okay=False))
 
@@ -111,11 +112,7 @@ def plot_loads(results, output, dpi, designs, top, substrate, fidelity, mesh) ->
     from cupflow.analysis.plots import plot_file
     from cupflow.store.results import read_results
 
-    if designs and top:
-        raise click.UsageError("give --designs or --top, not both.")
-    if not designs and not top:
-        raise click.UsageError("give --designs NAME,NAME,... or --top N.")
-    names = [d.strip() for d in designs.split(",") if d.strip()] if designs else None
+    names = _names(designs, top)
     sel = choose(read_results(results), substrate=substrate, fidelity=fidelity, mesh=mesh)
     note(sel)
     click.echo(plot_file("loads", sel, output, dpi=dpi, designs=names, top=top))
@@ -151,6 +148,59 @@ def plot_envelopes(results, output, top, margin, substrate, fidelity, mesh, dpi)
     sel = choose(read_results(results), substrate=substrate, fidelity=fidelity, mesh=mesh, scenario="envelope")
     note(sel)
     click.echo(plot_file("envelopes", sel, output, dpi=dpi, top=top, margin=margin))
+
+
+def _names(designs: str | None, top: int | None) -> list[str] | None:
+    """--designs as a list of names, or None for --top; one of them is needed."""
+    if designs and top:
+        raise click.UsageError("give --designs or --top, not both.")
+    if not designs and not top:
+        raise click.UsageError("give --designs NAME,NAME,... or --top N.")
+    return [d.strip() for d in designs.split(",") if d.strip()] if designs else None
+
+
+@plot.command("pulls")
+@_RESULTS
+@_OUT
+@click.option(
+    "--scenario",
+    type=click.Choice(sorted(PULLS)),
+    default=None,
+    help="The pulls to draw (default: the file's one pull direction).",
+)
+@MU
+@click.option("--designs", default=None, metavar="NAMES", help="Comma-separated design labels or preset names.")
+@click.option(
+    "--top",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Instead of --designs: the N best designs by the force resisted at the largest load.",
+)
+@selection_options
+@_DPI
+@friendly
+@library_messages
+def plot_pulls(results, output, scenario, mu, designs, top, substrate, fidelity, mesh, dpi) -> None:  # type: ignore[no-untyped-def]
+    """The largest force each design resisted in its pull (sweep --scenario pull-normal or
+    pull-shear) against the actuation load, for the named designs or the --top N.
+
+    An open marker is a load where the cup was still attached when the mount
+    had moved --max-pull: the force it resisted is a lower bound.
+
+    \b
+    Example:
+        cupflow plot pulls pulls.h5 --top 3 -o pulls.png
+        cupflow plot pulls pulls.h5 --scenario pull-shear --mu 0.8 --designs design1,design2 -o shear.svg
+    """
+    from cupflow.analysis.groups import choose, pull_scenario
+    from cupflow.analysis.plots import plot_file
+    from cupflow.store.results import read_results
+
+    names = _names(designs, top)
+    df = read_results(results)
+    sel = choose(df, substrate=substrate, fidelity=fidelity, mesh=mesh, scenario=scenario or pull_scenario(df), mu=mu)
+    note(sel)
+    click.echo(plot_file("pulls", sel, output, dpi=dpi, designs=names, top=top))
 
 
 @plot.command("substrates")

@@ -48,6 +48,14 @@ _LOAD = click.option(
     "--load", type=float, default=None, metavar="KPA", help="Input pressure in kPa (default: the largest stored)."
 )
 
+#: ``--mu``: which pulls, when a file holds pulls at several friction coefficients.
+MU = click.option(
+    "--mu",
+    type=float,
+    default=None,
+    help="With a pull scenario: only the pulls at this friction coefficient (needed when the file holds several).",
+)
+
 
 class _EchoHandler(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
@@ -78,6 +86,8 @@ def note(sel: Any) -> None:
 
 
 def _fmt(v: object) -> str:
+    if v is None:  # missing: NaN in the file, null in --json
+        return "-"
     if isinstance(v, float):
         return f"{v:.4g}"
     return str(v)
@@ -97,6 +107,14 @@ def _table(rows: list[dict], columns: list[str]) -> str:
 @selection_options
 @click.option("--top", type=click.IntRange(min=1), default=10, show_default=True, help="How many designs to list.")
 @click.option(
+    "--scenario",
+    type=click.Choice(SCENARIOS),
+    default=None,
+    help="The cases to rank: attachment (the default) by F at --load; envelope, with --margin; pull-normal "
+    "or pull-shear (sweep --scenario pull-...) by the force the cup resisted, max_force_N, at --load.",
+)
+@MU
+@click.option(
     "--margin",
     type=float,
     default=None,
@@ -107,7 +125,7 @@ def _table(rows: list[dict], columns: list[str]) -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON list of rows, best first (no header).")
 @friendly
 @library_messages
-def rank(results, load, substrate, fidelity, mesh, top, margin, as_json) -> None:  # type: ignore[no-untyped-def]
+def rank(results, load, substrate, fidelity, mesh, top, scenario, mu, margin, as_json) -> None:  # type: ignore[no-untyped-def]
     """Rank the designs in RESULTS by attachment force F at one load.
 
     One substrate, fidelity and mesh at a time: by default the most accurate
@@ -115,30 +133,54 @@ def rank(results, load, substrate, fidelity, mesh, top, margin, as_json) -> None
     --substrate, --fidelity, --mesh).  With --margin, the designs' envelopes
     are ranked by F at that fraction of their own p_crit: the force a design
     gives with a margin below the load where its channel starts to balloon.
+    With --scenario pull-normal or pull-shear, the pulls are ranked by the
+    largest force the cup resisted before it let go; designs not attached,
+    or whose pull failed, are left out and counted.
 
     \b
     Example:
         cupflow rank paper.h5 --load 16 --top 10
         cupflow rank paper.h5 --fidelity linear --mesh '4 / 1.5 mm' --json
         cupflow rank envelopes.h5 --margin 0.8
+        cupflow rank pulls.h5 --scenario pull-normal --load 9
     """
     from cupflow.analysis.groups import choose
-    from cupflow.analysis.rank import F_SIGN, header, rank_json
+    from cupflow.analysis.rank import F_SIGN, PULL_FORCE, header, rank_json, unranked
     from cupflow.analysis.rank import rank as rank_designs
     from cupflow.store.results import read_results
 
-    if margin is not None:
+    if margin is not None or scenario == "envelope":
+        if scenario not in (None, "envelope"):
+            raise click.UsageError(f"--margin ranks envelopes: drop --scenario {scenario}.")
+        if margin is None:
+            raise click.UsageError("--scenario envelope ranks with --margin FRACTION, a fraction of each p_crit.")
         if load is not None:
             raise click.UsageError("--margin ranks at each design's own load below its p_crit: drop --load.")
-        _rank_at_margin(results, margin, substrate, fidelity, mesh, top, as_json)
+        _rank_at_margin(results, margin, substrate, fidelity, mesh, top, mu, as_json)
         return
-    sel = choose(read_results(results), substrate=substrate, fidelity=fidelity, mesh=mesh)
+    sel = choose(
+        read_results(results),
+        substrate=substrate,
+        fidelity=fidelity,
+        mesh=mesh,
+        scenario=scenario or "attachment",
+        mu=mu,
+    )
     note(sel)
     at, load_v = sel.at_load(load)
     table = rank_designs(sel, load_v, top=top)
     rows = rank_json(table)
     if as_json:
         click.echo(json.dumps(rows, indent=2))
+        return
+    if sel.pull is not None:
+        left = unranked(sel, load_v)
+        gone = f" ({', '.join(f'{n} {status}' for status, n in left.items())}: left out)" if left else ""
+        click.echo(f"top {len(rows)} of {header(sel, load_v, len(at))}{gone}")
+        click.echo(PULL_FORCE)
+        click.echo("")
+        columns = ["rank", "design", "R", "W", "H1", "H2", "H3", "H4", "p_in_kPa", "max_force_N", "detached_at_mm"]
+        click.echo(_table(rows, [*columns, "pull_end"]))
         return
     click.echo(f"top {len(rows)} of {header(sel, load_v, len(at))}")
     click.echo(F_SIGN)
@@ -148,12 +190,12 @@ def rank(results, load, substrate, fidelity, mesh, top, margin, as_json) -> None
     )
 
 
-def _rank_at_margin(results, margin, substrate, fidelity, mesh, top, as_json) -> None:  # type: ignore[no-untyped-def]
+def _rank_at_margin(results, margin, substrate, fidelity, mesh, top, mu, as_json) -> None:  # type: ignore[no-untyped-def]
     from cupflow.analysis.groups import choose
     from cupflow.analysis.rank import F_SIGN, rank_at_margin, rank_json
     from cupflow.store.results import read_results
 
-    sel = choose(read_results(results), substrate=substrate, fidelity=fidelity, mesh=mesh, scenario="envelope")
+    sel = choose(read_results(results), substrate=substrate, fidelity=fidelity, mesh=mesh, scenario="envelope", mu=mu)
     note(sel)
     table = rank_at_margin(sel, margin, top=top)
     rows = rank_json(table)
@@ -229,11 +271,13 @@ def trends(results, load, substrate, fidelity, mesh, as_json) -> None:  # type: 
     type=click.Choice(SCENARIOS),
     default="attachment",
     show_default=True,
-    help="The cases of this scenario: the attachment solves, or the envelopes' walks (sweep --scenario envelope).",
+    help="The cases of this scenario: the attachment solves, the envelopes' walks (sweep --scenario envelope), "
+    "or the pulls (sweep --scenario pull-normal or pull-shear).",
 )
+@MU
 @friendly
 @library_messages
-def export(results, output, substrate, fidelity, mesh, all_groups, all_records, scenario) -> None:  # type: ignore[no-untyped-def]
+def export(results, output, substrate, fidelity, mesh, all_groups, all_records, scenario, mu) -> None:  # type: ignore[no-untyped-def]
     """Export the cases of RESULTS (one row per case, every column) as CSV.
 
     One substrate, fidelity and mesh at a time, as `cupflow rank` (failed
@@ -251,18 +295,24 @@ def export(results, output, substrate, fidelity, mesh, all_groups, all_records, 
 
     df = read_results(results, superseded=all_records)
     if all_groups:
-        if substrate or fidelity or mesh:
-            raise click.UsageError("--all-groups exports every group: leave out --substrate, --fidelity and --mesh.")
+        if substrate or fidelity or mesh or mu is not None:
+            raise click.UsageError(
+                "--all-groups exports every group: leave out --substrate, --fidelity, --mesh and --mu."
+            )
         rows = df
     else:
-        sel = choose(df, substrate=substrate, fidelity=fidelity, mesh=mesh, ok_only=False, scenario=scenario)
+        sel = choose(df, substrate=substrate, fidelity=fidelity, mesh=mesh, ok_only=False, scenario=scenario, mu=mu)
         note(sel)
         rows = sel.cases
     text = write_table(rows, output)
     if output is None:
         click.echo(text, nl=False)
     else:
-        what = "every group" if all_groups else sel.describe() + (f", {scenario}" if scenario != "attachment" else "")
+        if all_groups:
+            what = "every group"
+        else:  # a pull's description names its scenario
+            named = scenario == "attachment" or sel.pull is not None
+            what = sel.describe() + ("" if named else f", {scenario}")
         click.echo(f"{output}: {len(rows)} cases ({what})")
 
 

@@ -12,10 +12,12 @@ import h5py
 from cupflow.cli import main
 from cupflow.cli.common import EXIT_FAILED_CASES, friendly
 from cupflow.errors import DesignError
+from cupflow.fidelities.hyperelastic.options import DEFAULT_MU
 from cupflow.model.design import Study, load_study
 from cupflow.model.fidelity import FIDELITIES, SCREENING, Fidelity, parse_sizes
-from cupflow.model.ids import SCENARIOS
+from cupflow.model.ids import PULLS, SCENARIOS
 from cupflow.scenarios.envelope import DEFAULT_MAX_LOAD_KPA, DEFAULT_STEP_KPA
+from cupflow.scenarios.pull import DEFAULT_MAX_MM, DEFAULT_STEP_MM
 from cupflow.store.hdf5 import is_foreign
 from cupflow.store.journal import journal_path
 from cupflow.study.dispatch import SweepSummary, run_sweep
@@ -146,7 +148,10 @@ def _fid_text(f: Fidelity) -> str:
     default="attachment",
     show_default=True,
     help="attachment: F at the spec's loads; envelope: each design walked from rest to ballooning "
-    "(--max-load, --step) at the hyperelastic fidelity, its p_crit and limit point stored with each row.",
+    "(--max-load, --step) at the hyperelastic fidelity, its p_crit and limit point stored with each row; "
+    "pull-normal, pull-shear: each design actuated to each load on the rigid substrate, then its mount "
+    "pulled straight off or sideways (--mu, --max-pull, --step) as `cupflow pull` does, the force it "
+    "resisted and where it let go stored with each row.",
 )
 @click.option(
     "--max-load",
@@ -158,7 +163,21 @@ def _fid_text(f: Fidelity) -> str:
     "--step",
     type=float,
     default=None,
-    help=f"With --scenario envelope: the walk's load step in kPa [default: {DEFAULT_STEP_KPA:g}].",
+    help=f"With --scenario envelope: the walk's load step in kPa [default: {DEFAULT_STEP_KPA:g}]; with a pull "
+    f"scenario: the mount's first displacement step in mm, as `cupflow pull --step` [default: {DEFAULT_STEP_MM:g}].",
+)
+@click.option(
+    "--mu",
+    type=float,
+    default=None,
+    help="With a pull scenario: the Coulomb friction coefficient of the lip on the substrate, as "
+    f"`cupflow pull --mu` [default: {DEFAULT_MU:g}].",
+)
+@click.option(
+    "--max-pull",
+    type=float,
+    default=None,
+    help=f"With a pull scenario: the mount's largest displacement in mm [default: {DEFAULT_MAX_MM:g}].",
 )
 @click.option("--dry-run", is_flag=True, help="Print the plan and a time estimate; solve nothing.")
 @click.option(
@@ -214,6 +233,8 @@ def sweep(  # type: ignore[no-untyped-def]
     scenario,
     max_load,
     step,
+    mu,
+    max_pull,
     dry_run,
     calibrate,
     timeout,
@@ -250,6 +271,7 @@ def sweep(  # type: ignore[no-untyped-def]
         cupflow sweep workflows/paper.toml -o soft.h5 --substrate soft --best-of paper.h5 --best 5
         cupflow sweep workflows/paper.toml -o paper.h5 --scheduler tcp://head:8786
         cupflow sweep workflows/paper.toml -o paper.h5 --refine-top 20 --agreement-sample 20
+        cupflow sweep workflows/paper.toml -o pulls.h5 --scenario pull-normal --mesh-size 3 --limit 4
     """
     designers = refine_top is None and fidelity is None and shortlist is None and scenario == "attachment"
     if scenario != "attachment" and (refine_top is not None or shortlist is not None):
@@ -283,8 +305,10 @@ def sweep(  # type: ignore[no-untyped-def]
         "best_of": best_of,
         "best": 5 if best is None else best,
     }
-    if scenario != "attachment" or max_load is not None or step is not None:
-        plan_options.update(scenario=scenario, max_load=max_load, step=step)
+    walk = {"max_load": max_load, "pull_step" if scenario in PULLS else "step": step, "mu": mu, "max_pull": max_pull}
+    given = {key: value for key, value in walk.items() if value is not None}
+    if scenario != "attachment" or given:
+        plan_options.update(scenario=scenario, **given)
     workers = workers or default_workers()
     if refine_top is not None:
         _staged(
@@ -386,6 +410,8 @@ def _one_stage_dry_run(
                 "substrate": plan.study.substrate.params(),
                 "loads_kPa": list(study.loads),
                 "workers": workers,
+                "scenario": plan.scenario,
+                **({"pull": {"direction": PULLS[plan.scenario], **plan.pull.params()}} if plan.pull else {}),
             }
         )
         return
@@ -393,10 +419,22 @@ def _one_stage_dry_run(
         f"study {study.name}: {len(plan.designs)} designs x {len(study.loads)} loads "
         f"({', '.join(f'{p:g}' for p in study.loads)} kPa) = {plan.n_cases} cases, "
         f"{plan.study.substrate.kind} substrate, {plan.fidelity.name} fidelity, "
-        f"mesh {plan.fidelity.mesh_label()}" + (f", {plan.scenario} scenario" if plan.scenario != "attachment" else "")
+        f"mesh {plan.fidelity.mesh_label()}" + _scenario_text(plan)
     )
     click.echo(f"already stored: {plan.skipped} cases; {_to_run_text(plan)}")
     click.echo(_estimate_text(est, workers))
+
+
+def _scenario_text(plan: Plan) -> str:
+    """What the dry run says of a scenario other than the attachment."""
+    if plan.pull is not None:
+        s = plan.pull
+        return (
+            f", {plan.scenario} scenario: each design actuated to each load, then its mount pulled "
+            f"{PULLS[plan.scenario]} until it lets go or has moved {s.max_mm:g} mm (first step {s.step_mm:g} mm, "
+            f"mu {s.mu:g}), one job per design and load"
+        )
+    return f", {plan.scenario} scenario" if plan.scenario != "attachment" else ""
 
 
 def _to_run_text(plan: Plan) -> str:
@@ -423,8 +461,9 @@ def _echo_summary(head: str, summary: SweepSummary, output: str, indent: str = "
         click.echo(f"  ... and {len(summary.failures) - 5} other reason(s); see `cupflow export {output} -o cases.csv`")
     if summary.best:
         b = summary.best
+        force = f"resisted {b['max_force_N']:.4g} N" if "max_force_N" in b else f"F = {b['F_N']:.4g} N"
         click.echo(
-            f"{indent}best at {b['p_in_kPa']:g} kPa: {b['design']} F = {b['F_N']:.4g} N "
+            f"{indent}best at {b['p_in_kPa']:g} kPa: {b['design']} {force} "
             f"(R {b['R']:g}, W {b['W']:g}, H {b['H1']:g}/{b['H2']:g}/{b['H3']:g}/{b['H4']:g} mm)"
         )
 

@@ -30,7 +30,7 @@ from typing import Any
 
 from cupflow.errors import CupflowError, SpecError
 from cupflow.store.results import ResultsStore, read_results
-from cupflow.store.schema import BEYOND_LIMIT
+from cupflow.store.schema import ANSWERED
 from cupflow.study.executors import Broken, default_workers, ignore_sigpipe, make_runner
 from cupflow.study.jobs import Job, JobOutcome, Solver, guard_seconds, job_records
 from cupflow.study.plan import Plan
@@ -47,7 +47,7 @@ class SweepSummary:
     skipped: int  # cases already stored before this run
     wall_s: float
     restarts: int = 0  # pool restarts after crashes/hangs
-    best: dict[str, Any] | None = None  # best design by F at the largest load
+    best: dict[str, Any] | None = None  # best design by F (a pull: max_force_N) at the largest load
     failures: list[str] = field(default_factory=list)  # distinct reasons
 
     def to_json(self) -> dict[str, Any]:
@@ -243,7 +243,7 @@ class _Dispatch:
         if self.on_records is not None:
             self.on_records(recs)
         for r in recs:
-            if r["status"] in ("ok", BEYOND_LIMIT):  # an envelope's loads past its limit point end its curve
+            if r["status"] in ANSWERED:  # beyond an envelope's limit point, a pull not attached: answers
                 self.done += 1
             else:
                 self.failed += 1
@@ -285,12 +285,14 @@ def _summary(
         if len(df):
             top = float(max(plan.study.loads))
             at = df[(df["p_in_kPa"] - top).abs() <= 1e-9 * max(1.0, top)]
+            force = "F_N" if plan.pull is None else "max_force_N"  # a pull: the force it resisted
+            at = at[at[force].notna()]
             if len(at):
-                row = at.loc[at["F_N"].idxmax()]
+                row = at.loc[at[force].idxmax()]
                 best = {
                     "design": row["design"],
                     "p_in_kPa": top,
-                    "F_N": float(row["F_N"]),
+                    force: float(row[force]),
                     **{k: float(row[k]) for k in ("R", "W", "H1", "H2", "H3", "H4")},
                 }
     return SweepSummary(str(path), plan.n_cases, done, failed, plan.skipped, wall, restarts, best, reasons)

@@ -29,6 +29,10 @@ CASE_SECONDS: dict[tuple[str, str], float] = {
     ("hyperelastic", mesh_label(1.19, 0.595, 0.297)): 2286.2 * 2 / 24 / 3,  # the isotropic production mesh
 }
 
+#: A pull's time over its attachment case's (design1 at a uniform 3 mm, 9 kPa: 25.3 s against
+#: 1.1 s; docs/performance.md, "Pull-off"): the forecast of a pull case from CASE_SECONDS.
+PULL_FACTOR = 22.0
+
 
 def case_seconds(fidelity: Fidelity) -> tuple[float, str]:
     """Seconds per case at ``fidelity`` from :data:`CASE_SECONDS`: the measured mesh itself, or
@@ -73,9 +77,10 @@ def estimate(
     """Forecast the wall time of a plan.
 
     From earlier results in the file (median wall time per case of ``ok``
-    records at the same fidelity and mesh size), else from a calibration solve
-    of the plan's first pending design in a worker process, else from
-    :func:`case_seconds`, measured figures scaled to the plan's fidelity and mesh.
+    records of the same scenario at the same fidelity and mesh size), else from a
+    calibration solve of the plan's first pending job in a worker process, else from
+    :func:`case_seconds`, measured figures scaled to the plan's fidelity and mesh (a
+    pull's: :data:`PULL_FACTOR` times that).
     """
     workers = workers or default_workers()
     per_case: float | None = None
@@ -92,7 +97,8 @@ def estimate(
                 mesh_label(*row) == fid.mesh_label()
                 for row in zip(df["mesh_size"], df["channel_size"], df["edge_size"], df["edge_mesh"], strict=True)
             ]
-            sel = df[(df["status"] == "ok") & (df["fidelity"] == fid.name) & pd.Series(same_mesh, index=df.index)]
+            mine = (df["status"] == "ok") & (df["fidelity"] == fid.name) & (df["scenario"] == plan.scenario)
+            sel = df[mine & pd.Series(same_mesh, index=df.index)]
             sel = sel[sel["wall_s"].notna() & sel["loads_in_job"].notna()]
             if len(sel):
                 per_case = float((sel["wall_s"] / sel["loads_in_job"].astype(float)).median())
@@ -116,6 +122,9 @@ def estimate(
         _ = time.perf_counter() - t0
     if per_case is None:
         per_case, how = case_seconds(plan.fidelity)
+        if plan.pull is not None:
+            per_case *= PULL_FACTOR
+            how += f", times {PULL_FACTOR:g} for a pull"
         source = "measured figures"
         detail = (detail + "; " if detail else "") + how
     jobs = plan.jobs

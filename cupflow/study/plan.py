@@ -12,7 +12,7 @@ from typing import Any
 from cupflow.errors import CupflowError, SpecError
 from cupflow.model.design import Design, Study, Substrate
 from cupflow.model.fidelity import Fidelity, resolve_fidelity
-from cupflow.model.ids import SCENARIOS, case_id
+from cupflow.model.ids import PULLS, SCENARIOS, PullSettings, case_id
 from cupflow.store.results import ResultsStore, read_results
 from cupflow.study.jobs import Job
 
@@ -29,6 +29,7 @@ class Plan:
     skipped: int  # cases already stored (ok, or failed without retry_failed)
     retried: int  # failed cases being run again
     scenario: str = "attachment"
+    pull: PullSettings | None = None  # a pull scenario's settings
 
     @property
     def n_cases(self) -> int:
@@ -107,6 +108,9 @@ def make_plan(
     scenario: str = "attachment",
     max_load: float | None = None,
     step: float | None = None,
+    mu: float | None = None,
+    max_pull: float | None = None,
+    pull_step: float | None = None,
 ) -> Plan:
     """Select the designs and list the jobs still to run against the results file at ``path``.
 
@@ -116,7 +120,10 @@ def make_plan(
     top designs of a rigid sweep on the soft substrate).  ``scenario="envelope"``
     walks each design from rest to ``max_load`` in steps of ``step`` kPa
     (:func:`cupflow.scenarios.envelope.walk_loads`) instead of the study's loads,
-    at the hyperelastic fidelity.
+    at the hyperelastic fidelity.  ``scenario="pull-normal"`` or ``"pull-shear"`` actuates
+    each design to each of the study's loads and pulls its mount (friction ``mu``, up to
+    ``max_pull`` mm, first step ``pull_step`` mm; :func:`cupflow.scenarios.pull.pull`), one
+    job per design and load; what the pull cannot take is refused here, before any job runs.
     """
     if limit is not None and sample is not None:
         raise SpecError("give either a limit or a sample size, not both.")
@@ -139,12 +146,25 @@ def make_plan(
             DEFAULT_MAX_LOAD_KPA if max_load is None else max_load, DEFAULT_STEP_KPA if step is None else step
         )
         study = replace(study, loads=tuple(walk))
-    elif max_load is not None or step is not None:
-        raise SpecError("--max-load and --step set an envelope's walk: give them with --scenario envelope.")
+    elif max_load is not None:
+        raise SpecError(f"--max-load {max_load:g} sets an envelope's walk (kPa): give it with --scenario envelope.")
+    elif step is not None:
+        raise SpecError(
+            f"--step {step:g} sets the step of an envelope's walk (kPa) or of a pull (mm): give it with "
+            f"--scenario envelope, {' or '.join(PULLS)}."
+        )
+    if scenario not in PULLS:
+        for name, value in (("--mu", mu), ("--max-pull", max_pull), ("--step", pull_step)):
+            if value is not None:
+                raise SpecError(
+                    f"{name} {value:g} sets a pull: give it with --scenario {' or '.join(PULLS)} "
+                    f"(the scenario is {scenario})."
+                )
     if substrate is not None:
         sub = substrate if isinstance(substrate, Substrate) else Substrate(kind=substrate)
         study = replace(study, substrate=sub)
     fid = fid.for_substrate(study.substrate.kind)
+    pull = _pull_settings(study, fid, scenario, mu, max_pull, pull_step) if scenario in PULLS else None
     designs = list(study.designs)
     if best_of is not None:
         designs = best_designs(best_of, designs, best)
@@ -152,7 +172,30 @@ def make_plan(
         designs = designs[:limit]
     elif sample is not None:
         designs = stratified_sample(designs, sample, seed)
-    return plan_for(study, designs, fid, stored_status(path), retry_failed, timeout, scenario)
+    return plan_for(study, designs, fid, stored_status(path), retry_failed, timeout, scenario, pull)
+
+
+def _pull_settings(
+    study: Study,
+    fid: Fidelity,
+    scenario: str,
+    mu: float | None,
+    max_pull: float | None,
+    pull_step: float | None,
+) -> PullSettings:
+    """A pull scenario's settings (the pull's defaults where None), checked at every load as
+    :func:`cupflow.scenarios.pull.pull` checks them."""
+    from cupflow.fidelities.hyperelastic.options import DEFAULT_MU
+    from cupflow.scenarios.pull import DEFAULT_MAX_MM, DEFAULT_STEP_MM, check_pull
+
+    settings = PullSettings(
+        mu=DEFAULT_MU if mu is None else mu,
+        max_mm=DEFAULT_MAX_MM if max_pull is None else max_pull,
+        step_mm=DEFAULT_STEP_MM if pull_step is None else pull_step,
+    )
+    for p in study.loads:
+        check_pull(study.substrate, p, PULLS[scenario], settings.mu, fid, settings.max_mm, settings.step_mm)
+    return settings
 
 
 def plan_for(
@@ -163,18 +206,19 @@ def plan_for(
     retry_failed: bool,
     timeout: float | None,
     scenario: str = "attachment",
+    pull: PullSettings | None = None,
 ) -> Plan:
     """The plan of ``designs`` at the study's loads and ``fid``, against the stored statuses.
 
     An envelope's job is the design's whole walk whenever any of its loads is to run: its
-    p_crit is measured on the whole curve."""
+    p_crit is measured on the whole curve.  A pull's job is one design at one load."""
     jobs: list[Job] = []
     ids: list[str] = []
     skipped = retried = 0
     for d in designs:
         pending = []
         for p in study.loads:
-            cid = case_id(d, study.substrate, p, fid, scenario)
+            cid = case_id(d, study.substrate, p, fid, scenario, pull)
             ids.append(cid)
             status = stored.get(cid)
             if status is None:
@@ -187,9 +231,11 @@ def plan_for(
         if pending and scenario == "envelope" and len(pending) < len(study.loads):
             skipped -= len(study.loads) - len(pending)
             pending = list(study.loads)
-        if pending:
+        if pull is not None:
+            jobs.extend(Job(d, (p,), study.substrate, fid, timeout, scenario, pull) for p in pending)
+        elif pending:
             jobs.append(Job(d, tuple(pending), study.substrate, fid, timeout, scenario))
-    return Plan(study, fid, designs, jobs, ids, skipped, retried, scenario)
+    return Plan(study, fid, designs, jobs, ids, skipped, retried, scenario, pull)
 
 
 def best_designs(results: str | Path, designs: list[Design], k: int) -> list[Design]:

@@ -514,7 +514,7 @@ def test_an_envelope_sweep_stores_each_walk_and_ranks_by_the_force_below_p_crit(
     r = CliRunner().invoke(main, [*args[:9], "--mesh-size", "2", "--step", "0"], obj={"solver": solver})
     assert r.exit_code == 1 and "--step 0" in r.output  # not the default step in its place
     r = CliRunner().invoke(main, [*args[:6], "--max-load", "20"], obj={"solver": solver})
-    assert r.exit_code == 1 and "--max-load and --step set an envelope's walk" in r.output
+    assert r.exit_code == 1 and "--max-load 20 sets an envelope's walk" in r.output
 
 
 def test_two_stage_on_dask(tmp_path, ranked_spec, fake):

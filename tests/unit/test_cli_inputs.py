@@ -138,3 +138,55 @@ def test_designs_presets_table():
     assert lines[0] == "3 named reference designs (cupflow solve --preset NAME)."
     assert [line.split()[0] for line in lines[2:]] == ["design1", "design2", "design3"]
     assert lines[2].split()[1:3] == ["2.5", "1.3"]
+
+
+#: A pull sweep's options on the good spec, checked in a dry run (nothing solved, nothing written).
+PULL = ["--fidelity", "hyperelastic", "--mesh-size", "3", "--dry-run", "--no-calibrate"]
+
+
+@pytest.mark.parametrize(
+    ("extra", "code", "words"),
+    [
+        (["--mu", "0.8"], 1, "--mu 0.8 sets a pull: give it with --scenario pull-normal or pull-shear"),
+        (["--max-pull", "2"], 1, "--max-pull 2 sets a pull"),
+        (["--scenario", "envelope", "--mu", "0.8"], 1, "(the scenario is envelope)"),
+        (["--step", "0.1"], 1, "--step 0.1 sets the step of an envelope's walk (kPa) or of a pull (mm)"),
+        (["--scenario", "pull-shear", "--max-load", "20"], 1, "--max-load 20 sets an envelope's walk"),
+        (["--scenario", "pull-normal", "--fidelity", "linear"], 1, "pull needs the hyperelastic fidelity"),
+        (["--scenario", "pull-normal", "--substrate", "soft"], 1, "the contact is with the rigid plane only"),
+        (["--scenario", "pull-normal", "--step", "2", "--max-pull", "1"], 1, "--step 2.0 mm must not exceed"),
+        (["--scenario", "pull-normal", "--max-pull", "0"], 1, "--max-pull = 0.0 mm must be positive"),
+        (["--scenario", "pull-normal", "--mu", "0"], 1, "positive friction coefficient"),
+        (["--scenario", "pull-normal", "--mu", "12"], 1, "--mu 12.0 must be a friction coefficient from 0 to 10"),
+        (["--scenario", "pull-normal", "--refine-top", "2"], 2, "--scenario pull-normal runs one fidelity"),
+        (["--scenario", "pull-up"], 2, "'pull-up' is not one of"),
+    ],
+)
+def test_sweep_refuses_a_pull_it_cannot_run_as_cupflow_pull_does(tmp_path, extra, code, words):
+    spec = tmp_path / "tiny.toml"
+    spec.write_text(GOOD)
+    out = tmp_path / "r.h5"
+    r = CliRunner().invoke(main, ["sweep", str(spec), "-o", str(out), *PULL, *extra])
+    assert r.exit_code == code, r.output
+    assert words in _flat(r.output) and "Traceback" not in r.output
+    assert not out.exists()
+
+
+def test_rank_and_export_refuse_a_friction_without_a_pull_and_an_envelope_without_a_margin(tmp_path):
+    from conftest import synthetic_records
+
+    from cupflow.store.results import write_records
+
+    path = tmp_path / "r.h5"
+    write_records(path, synthetic_records())
+    for command in (["rank", str(path)], ["export", str(path)]):
+        r = CliRunner().invoke(main, [*command, "--mu", "0.5"])
+        assert r.exit_code == 1 and "--mu 0.5 picks the friction of pull cases" in r.output, r.output
+    r = CliRunner().invoke(main, ["rank", str(path), "--scenario", "envelope"])
+    assert r.exit_code == 2 and "--scenario envelope ranks with --margin" in r.output
+    r = CliRunner().invoke(main, ["rank", str(path), "--scenario", "pull-normal", "--margin", "0.8"])
+    assert r.exit_code == 2 and "--margin ranks envelopes: drop --scenario pull-normal" in r.output
+    r = CliRunner().invoke(main, ["rank", str(path), "--scenario", "pull-normal"])
+    assert r.exit_code == 1 and "no pull-normal cases" in r.output
+    r = CliRunner().invoke(main, ["plot", "pulls", str(path), "--top", "3", "-o", str(tmp_path / "p.png")])
+    assert r.exit_code == 1 and "no pull cases" in r.output and "--scenario pull-normal or pull-shear" in r.output

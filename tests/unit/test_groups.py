@@ -10,17 +10,20 @@ from click.testing import CliRunner
 from conftest import numbered_design
 
 from cupflow import Fidelity, LoadResult, Substrate
-from cupflow.analysis.groups import choose, groups, row_mesh_label
-from cupflow.analysis.rank import paired_substrates, rank
+from cupflow.analysis import plots
+from cupflow.analysis.groups import choose, groups, pull_scenario, row_mesh_label
+from cupflow.analysis.rank import paired_substrates, rank, unranked
 from cupflow.cli import main
 from cupflow.errors import SpecError
 from cupflow.model.fidelity import SCREENING, mesh_label
+from cupflow.model.ids import PullSettings
 from cupflow.store.results import read_results, write_records
 from cupflow.store.schema import case_record
 
 HYPER = Fidelity(name="hyperelastic")  # production: 2 / 1 / 0.065 mm (aniso), rim fallback
 LINEAR_PROD = Fidelity(name="linear")  # production: 1.19 / 0.595 / 0.297 mm
 UNIFORM = Fidelity(name="linear", mesh_size=2.0)
+UNIFORM3 = Fidelity(name="hyperelastic", mesh_size=3.0)  # a pull's coarse mesh
 
 
 def _records(fid, designs=range(6), substrate=None, scale=1.0, loads=(9.0, 16.0)):
@@ -140,3 +143,52 @@ def test_rigid_and_soft_pair_on_each_substrates_own_production_mesh(tmp_path):
         main, ["plot", "substrates", str(rigid_path), str(soft_path), "-o", str(out), "--fidelity", "linear"]
     )
     assert r.exit_code == 1 and "no ok results with fidelity 'linear' on the soft substrate" in r.output
+
+
+def _pull_records(step, designs=range(4), mu=0.5, forces=None):
+    """Normal pulls of numbered designs at 9 kPa with one setting; design 0 not attached."""
+    out = []
+    settings = PullSettings(mu, 5.0, step)
+    for i in designs:
+        d = numbered_design(i)
+        res = LoadResult(9.0, "ok", dV_mm3=1.0, dP_kPa=-1.0, F_N=0.1, V0_mm3=d.V0)
+        rec = case_record(d, Substrate(), UNIFORM3, 9.0, res, scenario="pull-normal", pull=settings)
+        if i == 0:
+            rec.update(status="not_attached", pull_end="not_attached")
+        else:
+            rec.update(max_force_N=(forces or {}).get(i, 0.1 * i), pull_end="seal_open", detached_at_mm=0.3)
+        out.append(rec)
+    return out
+
+
+def test_pulls_are_ranked_by_the_force_resisted_one_setting_at_a_time(tmp_path):
+    """A file of attachment solves and two walks of normal pulls at one friction: the pulls are
+    apart from the attachment cases, the finest step is taken by default (a note names the
+    other), the not-attached design is counted, never ranked; the attachment figures refuse them."""
+    path = tmp_path / "pulls.h5"
+    coarse = _pull_records(0.1, forces={1: 9.0})  # design 1 would win on the coarse walk
+    write_records(path, _records(UNIFORM) + coarse + _pull_records(0.05))
+    df = read_results(path)
+    sel = choose(df, scenario="pull-normal")
+    assert sel.pull == {"mu": 0.5, "max_pull_mm": 5.0, "pull_step_mm": 0.05} and sel.force == "max_force_N"
+    assert sel.describe() == (
+        "rigid substrate, hyperelastic fidelity, mesh uniform 3 mm, normal pull at mu 0.5 (to 5 mm, first step 0.05 mm)"
+    )
+    assert "4 pull-normal case(s) at mu 0.5 pulled to 5 mm in first steps of 0.1 mm, left out" in sel.note
+    assert "12 attachment case(s), left out" in sel.note
+    table = rank(sel, top=None)
+    assert list(table["design"]) == [numbered_design(i).label() for i in (3, 2, 1)]
+    assert list(table["max_force_N"]) == pytest.approx([0.3, 0.2, 0.1]) and set(table["pull_end"]) == {"seal_open"}
+    assert unranked(sel, 9.0) == {"not_attached": 1}
+    assert list(rank(df, top=None)["F_N"]) == sorted(rank(df, top=None)["F_N"], reverse=True)  # attachment by F
+    with pytest.raises(SpecError, match=r"no pull-normal cases at mu 0\.8; they were pulled at mu 0\.5"):
+        choose(df, scenario="pull-normal", mu=0.8)
+    with pytest.raises(SpecError, match="no pull-shear cases"):
+        choose(df, scenario="pull-shear")
+    with pytest.raises(SpecError, match="these are pull-normal cases: `cupflow plot pulls` draws"):
+        plots.parallel(sel)
+    with pytest.raises(SpecError, match="plot loads draws attachment forces"):
+        plots.loads(sel, top=2)
+    assert pull_scenario(df) == "pull-normal"
+    ax = plots.pulls(df, top=2)
+    assert "normal pull at mu 0.5" in ax.get_title() and len(ax.get_legend().get_texts()) == 2
