@@ -101,9 +101,9 @@ envelopes:  ## design1's ballooning envelope on both substrates (hyperelastic, u
 	$(CUPFLOW) envelope --preset design1 --mesh-size 2 --plot docs/img/envelope_design1_rigid.png --dpi 110
 	$(CUPFLOW) envelope --preset design1 --mesh-size 2 --substrate soft --plot docs/img/envelope_design1_soft.png --dpi 110
 
-pulls:  ## design1 pulled off (normal) and sheared to 0.1 mm (hyperelastic, uniform 3 mm, 9 kPa, mu 10), figures in docs/img
-	$(CUPFLOW) pull --preset design1 --mesh-size 3 --load 9 --mu 10 --step 0.01 --direction normal --plot docs/img/pull_design1_normal.png --dpi 110
-	$(CUPFLOW) pull --preset design1 --mesh-size 3 --load 9 --mu 10 --step 0.01 --direction shear --max-pull 0.1 --plot docs/img/pull_design1_shear.png --dpi 110
+pulls:  ## design1 at 16 kPa pulled off, normal and shear (hyperelastic, uniform 2 mm, mu 10), figures in docs/img
+	$(CUPFLOW) pull --preset design1 --mesh-size 2 --load 16 --mu 10 --direction normal --plot docs/img/pull_design1_normal.png --dpi 110
+	$(CUPFLOW) pull --preset design1 --mesh-size 2 --load 16 --mu 10 --direction shear --plot docs/img/pull_design1_shear.png --dpi 110
 
 figures:  ## the plots of the stored studies
 	$(CUPFLOW) plot parallel $(OUT)/paper-rigid.h5 -o $(OUT)/paper-rigid-parallel.png

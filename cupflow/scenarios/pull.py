@@ -34,9 +34,11 @@ from cupflow.model.result import LoadResult
 #: The pull's directions: straight off the substrate, or along the chamber's major axis x.
 DIRECTIONS: dict[str, tuple[float, float, float]] = {"normal": (0.0, 0.0, 1.0), "shear": (1.0, 0.0, 0.0)}
 
-#: The mount's largest travel (mm) and first step (mm) when none is given.
+#: The mount's largest travel (mm) and first step (mm) when none is given.  design1 at 2 mm and
+#: 16 kPa, pulled straight off: 0.8373 N at a first step of 0.01 mm, 0.8371 N at 0.005 mm, 0.433 N
+#: at 0.1 mm (docs/model.md, "Contact, seal and pull-off").
 DEFAULT_MAX_MM = 5.0
-DEFAULT_STEP_MM = 0.1
+DEFAULT_STEP_MM = 0.01
 
 #: How a pull can end, in words (the script's codes; a Newton failure's codes are
 #: cupflow.fidelities.hyperelastic.parse.REASONS).
@@ -46,7 +48,10 @@ ENDINGS = {
     "max_displacement": "the mount reached the largest displacement asked for, still attached",
     "step_budget": "the budget of pull steps ran out, still attached",
     "not_actuated": "the actuation did not reach the load",
-    "not_attached": "the cup is not attached when actuated: its seal is open (the chamber shrinks and lifts the lip)",
+    "not_attached": "the cup is not attached when actuated: its seal is open (the chamber shrinks and lifts the lip, "
+    "or the lip slides open as the friction takes hold)",
+    "friction_hold": "the friction could not take hold of the actuated lip: as its coefficient came down to mu, "
+    "Newton or the contact states stopped converging (docs/model.md, 'Contact, seal and pull-off')",
 }
 
 #: Endings that are a detachment.
@@ -90,6 +95,7 @@ class Pull:
     where: tuple[float, float] | None
     timings: dict[str, float] = field(default_factory=dict)
     mesh: dict[str, Any] = field(default_factory=dict)
+    detail: str = ""  # more on the ending: where the friction stopped taking hold
 
     @property
     def detached(self) -> bool:
@@ -104,7 +110,8 @@ class Pull:
     def reason_text(self) -> str:
         from cupflow.fidelities.hyperelastic.parse import REASONS
 
-        return ENDINGS.get(self.reason) or REASONS.get(self.reason, self.reason)
+        text = ENDINGS.get(self.reason) or REASONS.get(self.reason, self.reason)
+        return f"{text} ({self.detail})" if self.detail else text
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -240,6 +247,12 @@ def _from_record(report: Any, direction: str, load: float, mu: float, substrate:
     reason = str(end.get("reason", "not_actuated"))
     if not attached.ok:
         reason = "not_actuated"
+    detail = ""
+    if reason == "friction_hold" and isinstance(end.get("release_mu"), float):
+        from cupflow.fidelities.hyperelastic.parse import REASONS
+
+        code = str(end.get("release_code", ""))
+        detail = f"stopped at mu {end['release_mu']:g}: {REASONS.get(code, code)}"
     broken = end.get("broken_s")
     detached_at = float(broken) if reason in DETACHED and isinstance(broken, float) and broken > 0 else None
     where = None
@@ -257,6 +270,7 @@ def _from_record(report: Any, direction: str, load: float, mu: float, substrate:
         where=where,
         timings=dict(report.timings),
         mesh=dict(report.mesh),
+        detail=detail,
     )
 
 

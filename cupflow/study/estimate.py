@@ -29,9 +29,10 @@ CASE_SECONDS: dict[tuple[str, str], float] = {
     ("hyperelastic", mesh_label(1.19, 0.595, 0.297)): 2286.2 * 2 / 24 / 3,  # the isotropic production mesh
 }
 
-#: A pull's time over its attachment case's (design1 at a uniform 3 mm, 9 kPa: 25.3 s against
-#: 1.1 s; docs/performance.md, "Pull-off"): the forecast of a pull case from CASE_SECONDS.
-PULL_FACTOR = 22.0
+#: A pull's time over its attachment case's (design1 at a uniform 2 mm, 16 kPa, mu 10, the
+#: default first step of 0.01 mm: 220.8 s against 3.8 s; docs/performance.md, "Pull-off"): the
+#: forecast of a pull case from CASE_SECONDS.
+PULL_FACTOR = 58.0
 
 
 def case_seconds(fidelity: Fidelity) -> tuple[float, str]:

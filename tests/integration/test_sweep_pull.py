@@ -20,8 +20,9 @@ from cupflow.errors import SolveError
 from cupflow.model.fidelity import resolve_fidelity
 from cupflow.model.ids import PullSettings, case_id
 from cupflow.model.result import attachment_force, boyle_dP
-from cupflow.scenarios.pull import Pull, PullPoint
+from cupflow.scenarios.pull import DEFAULT_STEP_MM, Pull, PullPoint
 from cupflow.store.results import read_results
+from cupflow.study.estimate import PULL_FACTOR
 from cupflow.study.jobs import Job, JobOutcome, job_records
 
 SPEC = """
@@ -213,12 +214,12 @@ def test_a_pull_sweeps_dry_run_describes_the_pull(tmp_path, spec, fake):
     assert r.exit_code == 0, r.output
     assert "12 designs x 2 loads (2, 16 kPa) = 24 cases, rigid substrate, hyperelastic fidelity" in r.stdout
     assert "pull-shear scenario: each design actuated to each load, then its mount pulled shear" in r.stdout
-    assert "has moved 2 mm (first step 0.1 mm, mu 0.5), one job per design and load" in r.stdout
-    assert "to run: 24 cases in 24 jobs" in r.stdout and "times 22 for a pull" in r.stdout
+    assert f"has moved 2 mm (first step {DEFAULT_STEP_MM:g} mm, mu 0.5), one job per design and load" in r.stdout
+    assert "to run: 24 cases in 24 jobs" in r.stdout and f"times {PULL_FACTOR:g} for a pull" in r.stdout
     r = CliRunner().invoke(main, [*args, "--json"], obj={"solver": pull})
     doc = json.loads(r.stdout)
     assert doc["scenario"] == "pull-shear" and doc["jobs"] == 24
-    assert doc["pull"] == {"direction": "shear", "mu": 0.5, "max_mm": 2.0, "step_mm": 0.1}
+    assert doc["pull"] == {"direction": "shear", "mu": 0.5, "max_mm": 2.0, "step_mm": DEFAULT_STEP_MM}
     assert not out.exists()
 
 
