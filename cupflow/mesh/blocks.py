@@ -73,21 +73,16 @@ def _mesh_box(
 ) -> MeshInfo:
     """Mesh the box lo..hi with its faces labelled by ``labels`` ((axis, end) -> group)."""
     t0 = time.perf_counter()
-    with Gmsh(name, verbosity=verbosity):
-        try:
-            occ = gmsh.model.occ
-            vol = occ.addBox(*lo, *(b - a for a, b in zip(lo, hi, strict=True)))
-            occ.synchronize()
-            groups: dict[str, list[int]] = {}
-            for key, s in _box_faces(vol, lo, hi).items():
-                groups.setdefault(labels[key], []).append(s)
-            add_physical_groups(groups, {"body": [vol]})
-            set_mesh_options(h, h / 20, netgen)
-            return generate(out_path, h, t0)
-        except MeshError:
-            raise
-        except Exception as err:
-            raise MeshError(f"gmsh failed on the {name} box {lo} .. {hi} at h = {h:g} mm: {err}") from err
+    with Gmsh(name, verbosity=verbosity, what=f"the {name} box {lo} .. {hi} at h = {h:g} mm"):
+        occ = gmsh.model.occ
+        vol = occ.addBox(*lo, *(b - a for a, b in zip(lo, hi, strict=True)))
+        occ.synchronize()
+        groups: dict[str, list[int]] = {}
+        for key, s in _box_faces(vol, lo, hi).items():
+            groups.setdefault(labels[key], []).append(s)
+        add_physical_groups(groups, {"body": [vol]})
+        set_mesh_options(h, h / 20, netgen)
+        return generate(out_path, h, t0)
 
 
 def build_piston_mesh(
@@ -160,35 +155,33 @@ def build_ring_mesh(
     if cavity_height >= height:
         raise MeshError(f"cavity_height = {cavity_height!r} must be less than height = {height!r}.")
     t0 = time.perf_counter()
-    with Gmsh("ring", verbosity=verbosity):
-        try:
-            occ = gmsh.model.occ
-            body = occ.addCylinder(0, 0, 0, 0, 0, height, outer)
-            # the tool pokes below z = 0 so the cut shares no face with the body
-            cavity = occ.addCylinder(0, 0, -cavity_height, 0, 0, 2 * cavity_height, inner)
-            out, _ = occ.cut([(3, body)], [(3, cavity)])
-            occ.synchronize()
-            vol = _one_volume(out, "ring cut")
-            eps = 1e-6 * outer
-            groups: dict[str, list[int]] = {"base": [], "chamber": [], "free": []}
-            for s in _surfaces(vol):
-                x0, y0, _z0, x1, y1, z1 = gmsh.model.getBoundingBox(2, s)
-                if z1 < eps:
-                    groups["base"].append(s)
-                elif max(abs(x0), abs(x1), abs(y0), abs(y1)) < (inner + outer) / 2:
-                    groups["chamber"].append(s)
-                else:
-                    groups["free"].append(s)
-            for name, n in (("base", 1), ("chamber", 2), ("free", 2)):
-                if len(groups[name]) != n:
-                    raise MeshError(f"the ring has {len(groups[name])} surfaces classified {name!r}, expected {n}.")
-            add_physical_groups(groups, {"body": [vol]})
-            set_mesh_options(h, h / 20, netgen)
-            return generate(path, h, t0)
-        except MeshError:
-            raise
-        except Exception as err:
-            raise MeshError(
-                f"gmsh failed on the ring (outer {outer:g}, inner {inner:g}, height {height:g}, "
-                f"cavity {cavity_height:g}) at h = {h:g} mm: {err}"
-            ) from err
+    with Gmsh(
+        "ring",
+        verbosity=verbosity,
+        what=(
+            f"the ring (outer {outer:g}, inner {inner:g}, height {height:g}, cavity {cavity_height:g}) at h = {h:g} mm"
+        ),
+    ):
+        occ = gmsh.model.occ
+        body = occ.addCylinder(0, 0, 0, 0, 0, height, outer)
+        # the tool pokes below z = 0 so the cut shares no face with the body
+        cavity = occ.addCylinder(0, 0, -cavity_height, 0, 0, 2 * cavity_height, inner)
+        out, _ = occ.cut([(3, body)], [(3, cavity)])
+        occ.synchronize()
+        vol = _one_volume(out, "ring cut")
+        eps = 1e-6 * outer
+        groups: dict[str, list[int]] = {"base": [], "chamber": [], "free": []}
+        for s in _surfaces(vol):
+            x0, y0, _z0, x1, y1, z1 = gmsh.model.getBoundingBox(2, s)
+            if z1 < eps:
+                groups["base"].append(s)
+            elif max(abs(x0), abs(x1), abs(y0), abs(y1)) < (inner + outer) / 2:
+                groups["chamber"].append(s)
+            else:
+                groups["free"].append(s)
+        for name, n in (("base", 1), ("chamber", 2), ("free", 2)):
+            if len(groups[name]) != n:
+                raise MeshError(f"the ring has {len(groups[name])} surfaces classified {name!r}, expected {n}.")
+        add_physical_groups(groups, {"body": [vol]})
+        set_mesh_options(h, h / 20, netgen)
+        return generate(path, h, t0)

@@ -72,28 +72,23 @@ def build_cup_mesh(
     dims = geometry.dimensions(design)
     dense = geometry.channel_polygon(design)
     t0 = time.perf_counter()
-    with Gmsh(f"cup_{design.label()}", verbosity=verbosity, threads=threads):
-        try:
-            occ = gmsh.model.occ
-            gmsh.option.setNumber("Geometry.OCCParallel", 1 if threads > 1 else 0)
-            vols = [cut_cup(occ, design, dims, dense, curves, simplify)]
-            surfaces = [t for d, t in gmsh.model.getBoundary([(3, vols[0])], oriented=False) if d == 2]
-            groups = classify_cup(surfaces, dims)
-            add_physical_groups(groups, {"body": vols})
-            set_mesh_options(h, min(h, hc, he or h) / 20, netgen)
-            pts = gmsh.model.getBoundary([(2, s) for s in surfaces], combined=False, recursive=True)
-            gmsh.model.mesh.setSize(list(set(pts)), h)
-            if hc != h:
-                ch = gmsh.model.getBoundary([(2, s) for s in groups["channel"]], combined=False, recursive=True)
-                gmsh.model.mesh.setSize(list(set(ch)), hc)
-            if he is not None:
-                edge = edge_size_field(edge_curves(dims, design.H4), h, he, (groups["channel"], hc))
-                gmsh.model.mesh.field.setAsBackgroundMesh(edge)
-            return generate(out_path, h, t0)
-        except MeshError:
-            raise
-        except Exception as err:  # gmsh raises a bare Exception carrying its last error
-            raise MeshError(f"gmsh failed on {design.label()} at h = {h:g} mm: {err}") from err
+    with Gmsh(f"cup_{design.label()}", verbosity=verbosity, threads=threads, what=f"{design.label()} at h = {h:g} mm"):
+        occ = gmsh.model.occ
+        gmsh.option.setNumber("Geometry.OCCParallel", 1 if threads > 1 else 0)
+        vols = [cut_cup(occ, design, dims, dense, curves, simplify)]
+        surfaces = [t for d, t in gmsh.model.getBoundary([(3, vols[0])], oriented=False) if d == 2]
+        groups = classify_cup(surfaces, dims)
+        add_physical_groups(groups, {"body": vols})
+        set_mesh_options(h, min(h, hc, he or h) / 20, netgen)
+        pts = gmsh.model.getBoundary([(2, s) for s in surfaces], combined=False, recursive=True)
+        gmsh.model.mesh.setSize(list(set(pts)), h)
+        if hc != h:
+            ch = gmsh.model.getBoundary([(2, s) for s in groups["channel"]], combined=False, recursive=True)
+            gmsh.model.mesh.setSize(list(set(ch)), hc)
+        if he is not None:
+            edge = edge_size_field(edge_curves(dims, design.H4), h, he, (groups["channel"], hc))
+            gmsh.model.mesh.field.setAsBackgroundMesh(edge)
+        return generate(out_path, h, t0)
 
 
 def _build_aniso(

@@ -27,12 +27,17 @@ if TYPE_CHECKING:
 
 
 class Gmsh:
-    """``with Gmsh("name") as g:`` a fresh gmsh model, finalised on exit."""
+    """``with Gmsh("name", what="...") as g:`` a fresh gmsh model, finalised on exit.
 
-    def __init__(self, name: str = "cupflow", verbosity: int = 0, threads: int = 1) -> None:
+    gmsh raises a bare Exception carrying its last error; with ``what`` (the mesh, in words)
+    any error but a MeshError leaves the block as ``MeshError("gmsh failed on {what}: ...")``.
+    """
+
+    def __init__(self, name: str = "cupflow", verbosity: int = 0, threads: int = 1, what: str | None = None) -> None:
         self.name = name
         self.verbosity = verbosity
         self.threads = threads
+        self.what = what
 
     def __enter__(self) -> Gmsh:
         if gmsh.isInitialized():
@@ -45,8 +50,10 @@ class Gmsh:
         gmsh.model.add(self.name)
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: object, exc: BaseException | None, tb: object) -> None:
         gmsh.finalize()
+        if self.what is not None and isinstance(exc, Exception) and not isinstance(exc, MeshError):
+            raise MeshError(f"gmsh failed on {self.what}: {exc}") from exc
 
 
 @dataclass

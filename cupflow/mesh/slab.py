@@ -162,38 +162,38 @@ def build_soft_mesh(
     dims = geometry.dimensions(design)
     dense = geometry.channel_polygon(design)
     t0 = time.perf_counter()
-    with Gmsh(f"soft_{design.label()}", verbosity=verbosity, threads=threads):
-        try:
-            gmsh.option.setNumber("Geometry.OCCParallel", 1 if threads > 1 else 0)
-            bodies, slabs = _slab_geometry(design, dims, dense, curves, simplify, block)
-            body_s, slab_s, groups = _slab_groups(bodies, slabs, dims, block)
-            add_physical_groups(groups, {"body": bodies, "slab": slabs})
-            _slab_fields(
-                design,
-                dims,
-                block,
-                groups,
-                body_s,
-                slab_s,
-                h=h,
-                hc=hc,
-                he=he,
-                hf=hf,
-                depth_growth=depth_growth,
-                netgen=netgen,
-            )
-            info = generate(out_path, h, t0)
-            info.slab = {
-                "slab_half_x": block.half_x,
-                "slab_half_y": block.half_y,
-                "slab_truncated": block.truncated,
-                "h_far": hf,
-            }
-            return info
-        except MeshError:
-            raise
-        except Exception as err:  # gmsh raises a bare Exception carrying its last error
-            raise MeshError(f"gmsh failed on {design.label()} on the soft slab at h = {h:g} mm: {err}") from err
+    with Gmsh(
+        f"soft_{design.label()}",
+        verbosity=verbosity,
+        threads=threads,
+        what=f"{design.label()} on the soft slab at h = {h:g} mm",
+    ):
+        gmsh.option.setNumber("Geometry.OCCParallel", 1 if threads > 1 else 0)
+        bodies, slabs = _slab_geometry(design, dims, dense, curves, simplify, block)
+        body_s, slab_s, groups = _slab_groups(bodies, slabs, dims, block)
+        add_physical_groups(groups, {"body": bodies, "slab": slabs})
+        _slab_fields(
+            design,
+            dims,
+            block,
+            groups,
+            body_s,
+            slab_s,
+            h=h,
+            hc=hc,
+            he=he,
+            hf=hf,
+            depth_growth=depth_growth,
+            netgen=netgen,
+        )
+        info = generate(out_path, h, t0)
+        info.slab = {
+            "slab_half_x": block.half_x,
+            "slab_half_y": block.half_y,
+            "slab_truncated": block.truncated,
+            "h_far": hf,
+        }
+        return info
 
 
 def _slab_geometry(
