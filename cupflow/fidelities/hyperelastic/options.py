@@ -88,22 +88,16 @@ class NewtonOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise RenderError(f"Newton option {name} = {v!r} must be a positive number.")
-        b = self.broyden
-        if isinstance(b, bool) or not isinstance(b, int) or not 0 <= b <= 100:
-            raise RenderError(f"Newton option broyden = {b!r} must be an integer from 0 to 100.")
+        _check_int("Newton option broyden", self.broyden, 0, 100)
         c = self.broyden_contract
         if isinstance(c, bool) or not isinstance(c, (int, float)) or not (0.0 < c < 1.0):
             raise RenderError(f"Newton option broyden_contract = {c!r} must lie in (0, 1).")
         for name in ("max_iterations", "easy_iterations", "easy_tangents", "step_budget"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1 or v > 10000:
-                raise RenderError(f"Newton option {name} = {v!r} must be an integer from 1 to 10000.")
+            _check_int(f"Newton option {name}", getattr(self, name), 1, 10000)
         for name, lo in (("krylov", 0), ("krylov_refactor", 1)):
             v = getattr(self, name)
-            if v is None and name == "krylov":
-                continue
-            if isinstance(v, bool) or not isinstance(v, int) or v < lo or v > 200:
-                raise RenderError(f"Newton option {name} = {v!r} must be an integer from {lo} to 200.")
+            if not (v is None and name == "krylov"):
+                _check_int(f"Newton option {name}", v, lo, 200)
         for name in ("krylov_eta", "krylov_eta_max", "krylov_eta_min"):
             e = getattr(self, name)
             if isinstance(e, bool) or not isinstance(e, (int, float)) or not (0.0 < e < 1.0):
@@ -172,6 +166,11 @@ TANGENT_STORAGES = ("plugin", "freefem")
 DEFAULT_MU = 0.5
 
 
+def _check_int(name: str, v: object, low: int, high: int) -> None:
+    if isinstance(v, bool) or not isinstance(v, int) or not low <= v <= high:
+        raise RenderError(f"{name} = {v!r} must be an integer from {low} to {high}.")
+
+
 def _check_number(name: str, v: object, *, low: float, strict: bool = True) -> None:
     number = isinstance(v, (int, float)) and not isinstance(v, bool)
     if not (number and math.isfinite(v) and (v > low if strict else v >= low)):  # type: ignore[arg-type, operator]
@@ -201,8 +200,7 @@ class ContactOptions:
         _check_number("friction coefficient mu", self.mu, low=0.0, strict=False)
         _check_number("contact stiffness kn", self.kn, low=0.0)
         _check_number("contact stiffness kt", self.kt, low=0.0)
-        if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) or not 1 <= self.iterations <= 200:
-            raise RenderError(f"contact iterations = {self.iterations!r} must be an integer from 1 to 200.")
+        _check_int("contact iterations", self.iterations, 1, 200)
 
 
 @dataclass(frozen=True)
@@ -241,15 +239,9 @@ class PullPath:
                 f"pull steps need step_min_mm <= step_mm <= step_max_mm (got {self.step_min_mm!r}, "
                 f"{self.step_mm!r}, {self.step_max_mm!r})."
             )
-        if isinstance(self.budget, bool) or not isinstance(self.budget, int) or not 1 <= self.budget <= 10000:
-            raise RenderError(f"pull budget = {self.budget!r} must be an integer from 1 to 10000.")
+        _check_int("pull budget", self.budget, 1, 10000)
         _check_number("pull release_factor", self.release_factor, low=1.0)
-        if (
-            isinstance(self.release_steps, bool)
-            or not isinstance(self.release_steps, int)
-            or not 1 <= self.release_steps <= 100
-        ):
-            raise RenderError(f"pull release_steps = {self.release_steps!r} must be an integer from 1 to 100.")
+        _check_int("pull release_steps", self.release_steps, 1, 100)
         if len(self.held) != 3 or not all(isinstance(h, bool) for h in self.held) or not any(self.held):
             raise RenderError(f"pull held = {self.held!r} must be three booleans, at least one True.")
         if any(c != 0.0 and not h for c, h in zip(d, self.held, strict=True)):
