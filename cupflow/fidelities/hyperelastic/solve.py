@@ -403,29 +403,33 @@ def run_pull(
     # the contact's tangent is symmetric (a slipping point's friction is frozen, cupflow_yeoh):
     # the bonded solve's storage
     options = NewtonOptions()
-    report = _run_mesh(
-        design, substrate, [load], fidelity, wd, info, keep, templates, timeout, t0, options, contact=contact, pull=pull
-    )
+
+    def once(fid: Fidelity, folder: Path, keep_in: str | os.PathLike[str] | None, mesh: MeshInfo) -> SolveReport:
+        return _run_mesh(
+            design,
+            substrate,
+            [load],
+            fid,
+            folder,
+            mesh,
+            keep_in,
+            templates,
+            timeout,
+            t0,
+            options,
+            contact=contact,
+            pull=pull,
+        )
+
+    report = once(fidelity, wd, keep, info)
     first = report.results[0]
     if first.ok or fidelity.rim_fallback is None or first.extras.get("reason_code") not in FOLD_CODES:
         return report
-    fid, sub, keep_sub, info2 = _coarser_rim(design, substrate, fidelity, wd, keep)
-    second = _run_mesh(
-        design,
-        substrate,
-        [load],
-        fid,
-        sub,
-        info2,
-        keep_sub,
-        templates,
-        timeout,
-        t0,
-        options,
-        contact=contact,
-        pull=pull,
-    )
-    second.results[0].extras["rim_fallback"] = {"rim_size_mm": fid.rim_size, "first_reason": first.reason}
+    second = once(*_coarser_rim(design, substrate, fidelity, wd, keep))
+    second.results[0].extras["rim_fallback"] = {
+        "rim_size_mm": float(fidelity.rim_fallback),
+        "first_reason": first.reason,
+    }
     second.timings["mesh_s"] += report.timings.get("mesh_s", 0.0)
     second.timings["freefem_s"] += report.timings.get("freefem_s", 0.0)
     return second
