@@ -21,7 +21,7 @@ from cupflow.model.material import P0_KPA, Material
 
 pytestmark = pytest.mark.freefem
 
-FULL = NewtonOptions(symmetric=False)  # a pull's friction tangent is unsymmetric
+PULL_OPTIONS = NewtonOptions()  # what run_pull solves with: the contact tangent is symmetric
 
 
 def _fid(h: float) -> Fidelity:
@@ -87,7 +87,7 @@ def test_a_column_pulled_out_of_a_rigid_cylinder_follows_boyles_law(tmp_path):
         workdir=tmp_path,
         fidelity=_fid(2.5),
         material=material,
-        options=FULL,
+        options=PULL_OPTIONS,
         pull=PullPath(max_mm=0.5, step_mm=0.1, step_max_mm=0.2),
     )
     rec = rep.record
@@ -113,7 +113,7 @@ def test_a_pressed_block_sheared_sticks_until_mu_times_its_normal_force(tmp_path
         workdir=tmp_path,
         fidelity=_fid(2.5),
         gas="none",
-        options=FULL,
+        options=PULL_OPTIONS,
         contact=ContactOptions(mu=mu),
         pull=PullPath(direction=(1.0, 0.0, 0.0), held=(True, True, False), max_mm=2.0, step_mm=0.05, step_max_mm=0.2),
     )
@@ -150,7 +150,7 @@ def test_a_ring_held_by_a_fixed_suction_shares_it_with_the_mount(tmp_path):
         fidelity=_fid(1.5),
         gas="none",
         chamber_pressure=-suction,
-        options=FULL,
+        options=PULL_OPTIONS,
         contact=ContactOptions(mu=10.0, kn=10.0, kt=10.0),
         pull=PullPath(max_mm=1.0, step_mm=0.01, step_max_mm=0.05, tol_mm=1e-3),
     )
