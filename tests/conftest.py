@@ -1,5 +1,6 @@
-"""Shared test fixtures: tiny inline data, the coarse cup mesh the solver tests share, and the
-``freefem`` marker (a test that runs FreeFEM is skipped, with the reason, where it is missing)."""
+"""Shared test fixtures: tiny inline data, the spec of twelve designs the sweep tests rank, the
+coarse cup mesh the solver tests share, and the ``freefem`` marker (a test that runs FreeFEM is
+skipped, with the reason, where it is missing)."""
 
 from __future__ import annotations
 
@@ -74,6 +75,29 @@ def two_fidelity_records(linear, hyperelastic, load=16.0, *, failed=()):
         fid = LINEAR if name == "linear" else HYPERELASTIC
         recs.append(case_record(numbered_design(i), Substrate(), fid, load, None, reason="timed out"))
     return recs
+
+
+RANKED_SPEC = """
+[study]
+name = "ranked"
+loads_kPa = [2.0, 16.0]
+
+[parameters]
+R = [1.0, 1.25]
+W = 1.0
+H1 = [1.0, 1.5, 2.0, 2.5, 3.0, 3.5]
+H2 = 2.0
+H3 = 1.0
+H4 = 1.0
+"""  # 12 designs x 2 loads; the sweep tests' fake solvers give each design a force of its own
+
+
+@pytest.fixture
+def ranked_spec(tmp_path: Path) -> Path:
+    """RANKED_SPEC in a file (a path with a space in it)."""
+    p = tmp_path / "ranked spec.toml"
+    p.write_text(RANKED_SPEC)
+    return p
 
 
 @pytest.fixture

@@ -54,21 +54,6 @@ H3 = 1.0
 H4 = 1.0
 """  # 16 designs x 2 loads
 
-RANKED_SPEC = """
-[study]
-name = "ranked"
-loads_kPa = [2.0, 16.0]
-
-[parameters]
-R = [1.0, 1.25]
-W = 1.0
-H1 = [1.0, 1.5, 2.0, 2.5, 3.0, 3.5]
-H2 = 2.0
-H3 = 1.0
-H4 = 1.0
-"""  # 12 designs x 2 loads; fake_solve's F grows with R - H1, distinct for every design
-
-
 # Fake solvers (same signature as cupflow.solve.solve) -------------------------------------
 
 
@@ -137,13 +122,6 @@ def bad_solve(design, loads, **kw):
 def spec(tmp_path):
     p = tmp_path / "small spec.toml"
     p.write_text(SPEC)
-    return p
-
-
-@pytest.fixture
-def ranked_spec(tmp_path):
-    p = tmp_path / "ranked spec.toml"
-    p.write_text(RANKED_SPEC)
     return p
 
 

@@ -1,9 +1,9 @@
 """Pull sweeps (``cupflow sweep --scenario pull-normal|pull-shear``): the jobs, the records, resume,
 the ranking by the force resisted and its figure.
 
-The sweeps here pass the fake pull defined below (``obj={"solver": fake_pull}``); the workers
-import it from this module (the ``fake`` fixture of tests/conftest.py).  The real pull is
-tests/integration/test_pull.py's.
+The sweeps here run tests/conftest.py's ``ranked_spec`` and pass the fake pull defined below
+(``obj={"solver": fake_pull}``); the workers import it from this module (the ``fake`` fixture of
+tests/conftest.py).  The real pull is tests/integration/test_pull.py's.
 """
 
 from __future__ import annotations
@@ -24,20 +24,6 @@ from cupflow.scenarios.pull import DEFAULT_STEP_MM, Pull, PullPoint
 from cupflow.store.results import read_results
 from cupflow.study.estimate import PULL_FACTOR
 from cupflow.study.jobs import Job, JobOutcome, job_records
-
-SPEC = """
-[study]
-name = "pulled"
-loads_kPa = [2.0, 16.0]
-
-[parameters]
-R = [1.0, 1.25]
-W = 1.0
-H1 = [1.0, 1.5, 2.0, 2.5, 3.0, 3.5]
-H2 = 2.0
-H3 = 1.0
-H4 = 1.0
-"""  # 12 designs x 2 loads
 
 
 def resisted(design, load, direction, mu):
@@ -102,29 +88,22 @@ def garbage_pull(design, substrate, load, direction="normal", mu=0.5, **kw):
     return pulled
 
 
-@pytest.fixture
-def spec(tmp_path):
-    p = tmp_path / "pull spec.toml"
-    p.write_text(SPEC)
-    return p
-
-
 def _sweep(spec, out, *extra):
     return ["sweep", str(spec), "-o", str(out), "-j", "2", "--no-progress", "--mesh-size", "3", *extra]
 
 
-def test_a_pull_sweep_stores_each_pull_and_ranks_the_designs_by_the_force_resisted(tmp_path, spec, fake):
+def test_a_pull_sweep_stores_each_pull_and_ranks_the_designs_by_the_force_resisted(tmp_path, ranked_spec, fake):
     """Each design at each load is one job; the ok pulls hold their largest force and where they
     let go, the cup that is not attached and the failed pulls hold no force; the failures exit
     3, a rerun solves nothing; rank orders the designs by the fake's closed-form force, leaving
     out and counting the others; plot pulls draws them."""
     pull = fake("fake_pull")
     out = tmp_path / "pulls.h5"
-    args = _sweep(spec, out, "--scenario", "pull-normal", "--mu", "0.8", "--step", "0.05")
+    args = _sweep(ranked_spec, out, "--scenario", "pull-normal", "--mu", "0.8", "--step", "0.05")
     r = CliRunner().invoke(main, args, obj={"solver": pull})
     assert r.exit_code == 3, r.output
     assert "20 done, 4 failed, 0 skipped" in r.stdout  # R 1.25 H1 1 raises at 2 loads, H1 2.5 runs out at 2 kPa
-    designs = {(d.R, d.H1): d for d in load_study(spec).designs}
+    designs = {(d.R, d.H1): d for d in load_study(ranked_spec).designs}
     ranked = [d for d in designs.values() if d.H1 != 3.0 and d != designs[1.25, 1.0]]
     best = max(ranked, key=lambda d: resisted(d, 16.0, "normal", 0.8))
     assert f"best at 16 kPa: {best.label()} resisted {resisted(best, 16.0, 'normal', 0.8):.4g} N" in r.stdout
@@ -183,19 +162,19 @@ def test_a_pull_sweep_stores_each_pull_and_ranks_the_designs_by_the_force_resist
     assert r.exit_code == 1 and "no attachment cases" in r.output and "plot pulls" in r.output
 
 
-def test_pulls_at_two_frictions_are_never_ranked_together(tmp_path, spec, fake):
+def test_pulls_at_two_frictions_are_never_ranked_together(tmp_path, ranked_spec, fake):
     """A shear pull's force moves with mu: two sweeps at two mu into one file are two settings,
     each a case of its own; rank asks which, and ranks each by its own forces."""
     pull = fake("fake_pull")
     out = tmp_path / "shear.h5"
     for mu in ("0.5", "1"):
-        args = _sweep(spec, out, "--scenario", "pull-shear", "--mu", mu, "--limit", "3")
+        args = _sweep(ranked_spec, out, "--scenario", "pull-shear", "--mu", mu, "--limit", "3")
         assert CliRunner().invoke(main, args, obj={"solver": pull}).exit_code == 0
     df = read_results(out)
     assert len(df) == 12 and df["case_id"].nunique() == 12 and sorted(df["mu"].unique()) == [0.5, 1.0]
     r = CliRunner().invoke(main, ["rank", str(out), "--scenario", "pull-shear"])
     assert r.exit_code == 1 and "pulled at mu 0.5, 1; choose one with --mu" in r.output
-    designs = load_study(spec).designs[:3]
+    designs = load_study(ranked_spec).designs[:3]
     for mu in (0.5, 1.0):
         r = CliRunner().invoke(main, ["rank", str(out), "--scenario", "pull-shear", "--mu", str(mu), "--json"])
         assert r.exit_code == 0, r.output
@@ -206,10 +185,10 @@ def test_pulls_at_two_frictions_are_never_ranked_together(tmp_path, spec, fake):
     assert r.exit_code == 1 and "no pull-normal cases" in r.output
 
 
-def test_a_pull_sweeps_dry_run_describes_the_pull(tmp_path, spec, fake):
+def test_a_pull_sweeps_dry_run_describes_the_pull(tmp_path, ranked_spec, fake):
     pull = fake("fake_pull")
     out = tmp_path / "pulls.h5"
-    args = _sweep(spec, out, "--scenario", "pull-shear", "--max-pull", "2", "--dry-run", "--no-calibrate")
+    args = _sweep(ranked_spec, out, "--scenario", "pull-shear", "--max-pull", "2", "--dry-run", "--no-calibrate")
     r = CliRunner().invoke(main, args, obj={"solver": pull})
     assert r.exit_code == 0, r.output
     assert "12 designs x 2 loads (2, 16 kPa) = 24 cases, rigid substrate, hyperelastic fidelity" in r.stdout
