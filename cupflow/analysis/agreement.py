@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from cupflow.analysis.groups import choose
+from cupflow.analysis.groups import choose, load_tolerance, near_load
 from cupflow.analysis.rank import one_of, rank_json
 from cupflow.errors import SpecError
 from cupflow.model.design import DESIGN_COLUMNS
@@ -84,10 +84,6 @@ class Agreement:
         }
 
 
-def _near(values: pd.Series, load: float) -> pd.Series:
-    return np.abs(values - load) <= 1e-6 * max(1.0, abs(load))
-
-
 def _coefficient(v: float) -> float | None:
     return float(v) if np.isfinite(v) else None
 
@@ -125,7 +121,7 @@ def agreement(
             f"{SCREENING} and {len(hyp)} {REFERENCE} cases); run `cupflow sweep SPEC --refine-top K` first."
         )
     lin_loads, hyp_loads = np.sort(lin["p_in_kPa"].unique()), np.sort(hyp["p_in_kPa"].unique())
-    common = [float(p) for p in hyp_loads if _near(pd.Series(lin_loads), p).any()]
+    common = [float(p) for p in hyp_loads if near_load(lin_loads, p).any()]
     if not common:
         raise SpecError(
             f"no load has ok results at both fidelities ({SCREENING}: {', '.join(f'{v:g}' for v in lin_loads)} kPa; "
@@ -133,14 +129,14 @@ def agreement(
         )
     if load is None:
         load = common[-1]
-    hit = [p for p in common if abs(p - load) <= 1e-6 * max(1.0, abs(load))]
+    hit = [p for p in common if abs(p - load) <= load_tolerance(load)]
     if not hit:
         raise SpecError(
             f"no ok results at both fidelities at {load:g} kPa; "
             f"such loads are {', '.join(f'{v:g}' for v in common)} kPa."
         )
     load = hit[0]
-    lin_at, hyp_at = lin[_near(lin["p_in_kPa"], load)], hyp[_near(hyp["p_in_kPa"], load)]
+    lin_at, hyp_at = lin[near_load(lin["p_in_kPa"], load)], hyp[near_load(hyp["p_in_kPa"], load)]
     keys = list(DESIGN_COLUMNS)
     # linear ranks over every screened design, ties as in rank()
     screened = lin_at.sort_values(["F_N", "case_id"], ascending=[False, True], kind="mergesort")
@@ -173,8 +169,7 @@ def agreement(
     k_needed = int(best_hyp["rank_linear"].max())
     failed = {}
     for f, sel in ((SCREENING, lin_sel), (REFERENCE, hyp_sel)):
-        rest = sel.cases[(sel.cases["status"] != "ok") & _near(sel.cases["p_in_kPa"], load)]
-        failed[f] = int(rest.drop_duplicates("case_id", keep="last").shape[0])
+        failed[f] = int(sel.faults(load).drop_duplicates("case_id", keep="last").shape[0])
     columns = ["rank_hyperelastic", "rank_linear", "design", *keys, "F_linear_N", "F_hyperelastic_N"]
     others = [g for g in lin_sel.others if g.substrate == sub and g not in (lin_sel.group, hyp_sel.group)]
     note = None

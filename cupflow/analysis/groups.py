@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 import pandas as pd
@@ -34,6 +35,18 @@ MESH_COLUMNS = ("mesh_size", "channel_size", "edge_size", "edge_mesh", "rim_size
 PULL_SETTINGS = ("mu", "max_pull_mm", "pull_step_mm")
 
 _TOL = 1e-9
+
+_Loads = TypeVar("_Loads", pd.Series, np.ndarray)
+
+
+def load_tolerance(load: float) -> float:
+    """How far (kPa) a stored load may be from ``load`` and still be it: 1e-6 kPa, relative above 1 kPa."""
+    return 1e-6 * max(1.0, abs(load))
+
+
+def near_load(values: _Loads, load: float) -> _Loads:
+    """Which of ``values`` (loads in kPa) are ``load``, within :func:`load_tolerance`."""
+    return np.abs(values - load) <= load_tolerance(load)
 
 
 def _finite(v: object) -> bool:
@@ -219,13 +232,17 @@ class Selection:
         loads = np.sort(ok["p_in_kPa"].unique())
         if load is None:
             load = float(loads[-1])
-        hit = loads[np.abs(loads - load) <= 1e-6 * max(1.0, abs(load))]
+        hit = loads[near_load(loads, load)]
         if hit.size == 0:
             raise SpecError(
                 f"no ok results at {load:g} kPa ({self.describe()}); stored loads are "
                 f"{', '.join(f'{v:g}' for v in loads)} kPa."
             )
-        return ok[np.abs(ok["p_in_kPa"] - hit[0]) <= 1e-6 * max(1.0, abs(load))], float(hit[0])
+        return ok[np.abs(ok["p_in_kPa"] - hit[0]) <= load_tolerance(load)], float(hit[0])
+
+    def faults(self, load: float) -> pd.DataFrame:
+        """The cases at ``load`` that are not ok (failed, not attached), every record of them."""
+        return self.cases[(self.cases["status"] != "ok") & near_load(self.cases["p_in_kPa"], load)]
 
 
 def _how_to_rank(scenario: str) -> str:

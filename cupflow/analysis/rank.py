@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from cupflow.analysis.groups import Group, Selection, choose, groups, mesh_labels
+from cupflow.analysis.groups import Group, Selection, choose, groups, mesh_labels, near_load
 from cupflow.errors import SpecError
 from cupflow.model.design import DESIGN_COLUMNS, PRESETS, Design
 from cupflow.model.fidelity import DESCRIPTIONS
@@ -116,8 +116,7 @@ def rank(
 def unranked(sel: Selection, load: float) -> dict[str, int]:
     """The cases of ``sel`` at ``load`` that have no force to rank, by status (``not_attached``,
     ``failed``): what a ranking of pulls leaves out."""
-    cases = sel.cases[np.abs(sel.cases["p_in_kPa"] - load) <= 1e-6 * max(1.0, abs(load))]
-    counts = cases.loc[cases["status"] != "ok", "status"].value_counts()
+    counts = sel.faults(load)["status"].value_counts()
     return {str(k): int(n) for k, n in sorted(counts.items())}
 
 
@@ -264,7 +263,7 @@ def paired_substrates(
     loads = np.sort(paired["p_in_kPa"].unique())
     if load is None:
         load = float(loads[-1])
-    paired = paired[np.abs(paired["p_in_kPa"] - load) <= 1e-6 * max(1.0, abs(load))]
+    paired = paired[near_load(paired["p_in_kPa"], load)]
     if paired.empty:
         raise SpecError(
             f"no paired results at {load:g} kPa; paired loads are {', '.join(f'{v:g}' for v in loads)} kPa."
