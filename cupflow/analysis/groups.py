@@ -20,7 +20,7 @@ import pandas as pd
 from cupflow.errors import SpecError
 from cupflow.model.design import DESIGN_COLUMNS
 from cupflow.model.fidelity import SETTINGS, mesh_label
-from cupflow.model.ids import PULLS
+from cupflow.model.ids import PULLS, PullSettings
 
 #: Fidelities, most accurate first.
 FIDELITY_ORDER = ("hyperelastic", "linear")
@@ -30,9 +30,6 @@ SUBSTRATE_ORDER = ("rigid", "soft")
 
 #: The columns that tell one mesh from another (with the fidelity and the substrate).
 MESH_COLUMNS = ("mesh_size", "channel_size", "edge_size", "edge_mesh", "rim_size", "element")
-
-#: The columns of a pull's settings: the cases of a selection are pulled with one of them.
-PULL_SETTINGS = ("mu", "max_pull_mm", "pull_step_mm")
 
 _TOL = 1e-9
 
@@ -168,7 +165,7 @@ class Selection:
     others: tuple[Group, ...] = field(default_factory=tuple)
     scenario: str = "attachment"
     other_scenarios: dict[str, int] = field(default_factory=dict)  # cases of the scenarios left out
-    pull: dict[str, float] | None = None  # a pull scenario's settings (PULL_SETTINGS)
+    pull: PullSettings | None = None  # a pull scenario's settings (one_pull_setting)
     other_pulls: tuple[str, ...] = ()  # notes on the pull settings left out
 
     @property
@@ -208,8 +205,8 @@ class Selection:
         if self.pull is None:
             return ""
         return (
-            f"{PULLS[self.scenario]} pull at mu {self.pull['mu']:g} (to {self.pull['max_pull_mm']:g} mm, "
-            f"first step {self.pull['pull_step_mm']:g} mm)"
+            f"{PULLS[self.scenario]} pull at mu {self.pull.mu:g} (to {self.pull.max_mm:g} mm, "
+            f"first step {self.pull.step_mm:g} mm)"
         )
 
     @property
@@ -336,7 +333,7 @@ def choose(
     if counts:
         df = df[df["scenario"] == scenario]
     elsewhere = {str(k): int(n) for k, n in counts.items() if k != scenario}
-    pull: dict[str, float] | None = None
+    pull: PullSettings | None = None
     other_pulls: tuple[str, ...] = ()
     if scenario in PULLS:
         df, pull, other_pulls = one_pull_setting(df, scenario, mu)
@@ -375,7 +372,7 @@ def choose(
 
 def one_pull_setting(
     df: pd.DataFrame, scenario: str, mu: float | None = None
-) -> tuple[pd.DataFrame, dict[str, float] | None, tuple[str, ...]]:
+) -> tuple[pd.DataFrame, PullSettings | None, tuple[str, ...]]:
     """The pull cases of ``df`` pulled with one setting, the setting, and notes on the others.
 
     The friction is ``mu``, or the only one present (several, and none given, are refused:
@@ -415,8 +412,7 @@ def one_pull_setting(
             "then the longest travel, is taken)"
         )
     chosen = rows[(rows["pull_step_mm"] == step) & (rows["max_pull_mm"] == travel)]
-    setting = {"mu": float(hits[0]), "max_pull_mm": float(travel), "pull_step_mm": float(step)}
-    return chosen, setting, tuple(notes)
+    return chosen, PullSettings(float(hits[0]), float(travel), float(step)), tuple(notes)
 
 
 def pull_scenario(df: pd.DataFrame) -> str:

@@ -482,7 +482,7 @@ def pulls(
     )
     handles, _ = ax.get_legend_handles_labels()
     if held:
-        label = f"still attached at {sel.pull['max_pull_mm']:g} mm (a lower bound)"
+        label = f"still attached at {sel.pull.max_mm:g} mm (a lower bound)"
         handles.append(Line2D([], [], color="0.4", ls="none", marker="o", mfc="white", ms=7, label=label))
     ax.legend(handles=handles, fontsize=8, loc="best", title="design (best first)", title_fontsize=8)
     ax.grid(alpha=0.3)

@@ -12,6 +12,7 @@ from cupflow.analysis.groups import Group, Selection, choose, groups, mesh_label
 from cupflow.errors import SpecError
 from cupflow.model.design import DESIGN_COLUMNS, PRESETS, Design
 from cupflow.model.fidelity import DESCRIPTIONS
+from cupflow.store.schema import pull_columns
 
 #: The first columns of every ranking: the place, the design and its group.
 _PLACE = ("rank", "design", *DESIGN_COLUMNS, "substrate", "fidelity", "mesh", "mesh_size")
@@ -75,8 +76,9 @@ def selection(
         for name, value in given.items():
             if value is not None and value != getattr(data, name):
                 raise SpecError(f"{name} {value!r} differs from the selection's, {getattr(data, name)!r}.")
-        if mu is not None and (data.pull is None or abs(data.pull["mu"] - mu) > 1e-9 * max(1.0, abs(mu))):
-            raise SpecError(f"mu {mu:g} differs from the selection's pull settings, {data.pull!r}.")
+        if mu is not None and (data.pull is None or abs(data.pull.mu - mu) > 1e-9 * max(1.0, abs(mu))):
+            settings = None if data.pull is None else pull_columns(data.pull)
+            raise SpecError(f"mu {mu:g} differs from the selection's pull settings, {settings!r}.")
         return data
     return choose(data, substrate=substrate, fidelity=fidelity, mesh=mesh, scenario=scenario or "attachment", mu=mu)
 

@@ -227,6 +227,11 @@ def float_or_none(v: Any) -> float | None:
         return None
 
 
+def pull_columns(pull: PullSettings) -> dict[str, float]:
+    """A pull's settings as the results file's columns."""
+    return {"mu": pull.mu, "max_pull_mm": pull.max_mm, "pull_step_mm": pull.step_mm}
+
+
 def case_record(
     design: Design,
     substrate: Substrate,
@@ -278,7 +283,7 @@ def case_record(
         "extras": "",
     }
     if pull is not None:
-        rec.update(mu=pull.mu, max_pull_mm=pull.max_mm, pull_step_mm=pull.step_mm)
+        rec.update(pull_columns(pull))
     if result is not None:
         rec.update(
             status=result.status,

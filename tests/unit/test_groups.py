@@ -170,7 +170,7 @@ def test_pulls_are_ranked_by_the_force_resisted_one_setting_at_a_time(tmp_path):
     write_records(path, _records(UNIFORM) + coarse + _pull_records(0.05))
     df = read_results(path)
     sel = choose(df, scenario="pull-normal")
-    assert sel.pull == {"mu": 0.5, "max_pull_mm": 5.0, "pull_step_mm": 0.05} and sel.force == "max_force_N"
+    assert sel.pull == PullSettings(0.5, 5.0, 0.05) and sel.force == "max_force_N"
     assert sel.describe() == (
         "rigid substrate, hyperelastic fidelity, mesh uniform 3 mm, normal pull at mu 0.5 (to 5 mm, first step 0.05 mm)"
     )
