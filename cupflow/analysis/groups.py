@@ -20,7 +20,7 @@ import pandas as pd
 from cupflow.errors import SpecError
 from cupflow.model.design import DESIGN_COLUMNS
 from cupflow.model.fidelity import SETTINGS, mesh_label
-from cupflow.model.ids import PULLS, PullSettings
+from cupflow.model.ids import PULLS, PullSettings, force_column
 
 #: Fidelities, most accurate first.
 FIDELITY_ORDER = ("hyperelastic", "linear")
@@ -171,7 +171,7 @@ class Selection:
     @property
     def force(self) -> str:
         """The column the designs are ranked by: the force a pull resisted, else F."""
-        return "F_N" if self.pull is None else "max_force_N"
+        return force_column(self.scenario)
 
     @property
     def substrate(self) -> str:

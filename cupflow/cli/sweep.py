@@ -15,7 +15,7 @@ from cupflow.errors import DesignError
 from cupflow.fidelities.hyperelastic.options import DEFAULT_MU
 from cupflow.model.design import Study, load_study
 from cupflow.model.fidelity import FIDELITIES, SCREENING, Fidelity, parse_sizes
-from cupflow.model.ids import PULLS, SCENARIOS
+from cupflow.model.ids import PULLS, SCENARIOS, force_column
 from cupflow.scenarios.envelope import DEFAULT_MAX_LOAD_KPA, DEFAULT_STEP_KPA
 from cupflow.scenarios.pull import DEFAULT_MAX_MM, DEFAULT_STEP_MM
 from cupflow.store.hdf5 import is_foreign
@@ -338,7 +338,7 @@ def sweep(  # type: ignore[no-untyped-def]
     if as_json:
         _echo_json(summary.to_json())
     else:
-        _echo_summary(f"{output}:", summary, output)
+        _echo_summary(f"{output}:", summary, output, scenario=plan.scenario)
     _exit_on_failures(summary.failed, output)
 
 
@@ -450,7 +450,9 @@ def _estimate_text(est: Estimate, workers: int) -> str:
     )
 
 
-def _echo_summary(head: str, summary: SweepSummary, output: str, indent: str = "") -> None:
+def _echo_summary(
+    head: str, summary: SweepSummary, output: str, indent: str = "", scenario: str = "attachment"
+) -> None:
     click.echo(
         f"{head} {summary.done} done, {summary.failed} failed, {summary.skipped} skipped "
         f"in {format_duration(summary.wall_s)}" + (f" ({summary.restarts} pool restart(s))" if summary.restarts else "")
@@ -461,9 +463,10 @@ def _echo_summary(head: str, summary: SweepSummary, output: str, indent: str = "
         click.echo(f"  ... and {len(summary.failures) - 5} other reason(s); see `cupflow export {output} -o cases.csv`")
     if summary.best:
         b = summary.best
-        force = f"resisted {b['max_force_N']:.4g} N" if "max_force_N" in b else f"F = {b['F_N']:.4g} N"
+        force = b[force_column(scenario)]
+        said = f"resisted {force:.4g} N" if scenario in PULLS else f"F = {force:.4g} N"
         click.echo(
-            f"{indent}best at {b['p_in_kPa']:g} kPa: {b['design']} {force} "
+            f"{indent}best at {b['p_in_kPa']:g} kPa: {b['design']} {said} "
             f"(R {b['R']:g}, W {b['W']:g}, H {b['H1']:g}/{b['H2']:g}/{b['H3']:g}/{b['H4']:g} mm)"
         )
 

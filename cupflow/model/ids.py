@@ -30,6 +30,12 @@ PULLS = {"pull-normal": "normal", "pull-shear": "shear"}
 SCENARIOS = ("attachment", "envelope", *PULLS)
 
 
+def force_column(scenario: str) -> str:
+    """The results column a scenario's designs are ranked by: the largest force a pull resisted,
+    ``max_force_N``, else the attachment force ``F_N``."""
+    return "max_force_N" if scenario in PULLS else "F_N"
+
+
 @dataclass(frozen=True)
 class PullSettings:
     """What a pull case is pulled with, part of its id: the Coulomb friction coefficient of the

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from cupflow.errors import CupflowError, SpecError
+from cupflow.model.ids import force_column
 from cupflow.store.results import ResultsStore, read_results
 from cupflow.store.schema import ANSWERED
 from cupflow.study.executors import Broken, default_workers, ignore_sigpipe, make_runner
@@ -285,7 +286,7 @@ def _summary(
         if len(df):
             top = float(max(plan.study.loads))
             at = df[(df["p_in_kPa"] - top).abs() <= 1e-9 * max(1.0, top)]
-            force = "F_N" if plan.pull is None else "max_force_N"  # a pull: the force it resisted
+            force = force_column(plan.scenario)
             at = at[at[force].notna()]
             if len(at):
                 row = at.loc[at[force].idxmax()]
