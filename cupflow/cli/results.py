@@ -173,21 +173,17 @@ def rank(results, load, substrate, fidelity, mesh, top, scenario, mu, margin, as
     if as_json:
         click.echo(json.dumps(rows, indent=2))
         return
-    if sel.pull is not None:
+    place = ["rank", "design", "R", "W", "H1", "H2", "H3", "H4", "p_in_kPa"]
+    if sel.pull is None:
+        legend, columns, gone = F_SIGN, [*place, "F_N", "dP_kPa", "dV_mm3"], ""
+    else:
         left = unranked(sel, load_v)
+        legend, columns = PULL_FORCE, [*place, "max_force_N", "detached_at_mm", "pull_end"]
         gone = f" ({', '.join(f'{n} {status}' for status, n in left.items())}: left out)" if left else ""
-        click.echo(f"top {len(rows)} of {header(sel, load_v, len(at))}{gone}")
-        click.echo(PULL_FORCE)
-        click.echo("")
-        columns = ["rank", "design", "R", "W", "H1", "H2", "H3", "H4", "p_in_kPa", "max_force_N", "detached_at_mm"]
-        click.echo(_table(rows, [*columns, "pull_end"]))
-        return
-    click.echo(f"top {len(rows)} of {header(sel, load_v, len(at))}")
-    click.echo(F_SIGN)
+    click.echo(f"top {len(rows)} of {header(sel, load_v, len(at))}{gone}")
+    click.echo(legend)
     click.echo("")
-    click.echo(
-        _table(rows, ["rank", "design", "R", "W", "H1", "H2", "H3", "H4", "p_in_kPa", "F_N", "dP_kPa", "dV_mm3"])
-    )
+    click.echo(_table(rows, columns))
 
 
 def _rank_at_margin(results, margin, substrate, fidelity, mesh, top, mu, as_json) -> None:  # type: ignore[no-untyped-def]
