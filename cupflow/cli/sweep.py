@@ -305,7 +305,7 @@ def sweep(  # type: ignore[no-untyped-def]
         "best_of": best_of,
         "best": 5 if best is None else best,
     }
-    walk = {"max_load": max_load, "pull_step" if scenario in PULLS else "step": step, "mu": mu, "max_pull": max_pull}
+    walk = {"max_load": max_load, "step": step, "mu": mu, "max_pull": max_pull}
     given = {key: value for key, value in walk.items() if value is not None}
     if scenario != "attachment" or given:
         plan_options.update(scenario=scenario, **given)

@@ -110,7 +110,6 @@ def make_plan(
     step: float | None = None,
     mu: float | None = None,
     max_pull: float | None = None,
-    pull_step: float | None = None,
 ) -> Plan:
     """Select the designs and list the jobs still to run against the results file at ``path``.
 
@@ -122,7 +121,7 @@ def make_plan(
     (:func:`cupflow.scenarios.envelope.walk_loads`) instead of the study's loads,
     at the hyperelastic fidelity.  ``scenario="pull-normal"`` or ``"pull-shear"`` actuates
     each design to each of the study's loads and pulls its mount (friction ``mu``, up to
-    ``max_pull`` mm, first step ``pull_step`` mm; :func:`cupflow.scenarios.pull.pull`), one
+    ``max_pull`` mm, first step ``step`` mm; :func:`cupflow.scenarios.pull.pull`), one
     job per design and load; what the pull cannot take is refused here, before any job runs.
     """
     if limit is not None and sample is not None:
@@ -148,13 +147,13 @@ def make_plan(
         study = replace(study, loads=tuple(walk))
     elif max_load is not None:
         raise SpecError(f"--max-load {max_load:g} sets an envelope's walk (kPa): give it with --scenario envelope.")
-    elif step is not None:
+    elif step is not None and scenario not in PULLS:
         raise SpecError(
             f"--step {step:g} sets the step of an envelope's walk (kPa) or of a pull (mm): give it with "
             f"--scenario envelope, {' or '.join(PULLS)}."
         )
     if scenario not in PULLS:
-        for name, value in (("--mu", mu), ("--max-pull", max_pull), ("--step", pull_step)):
+        for name, value in (("--mu", mu), ("--max-pull", max_pull)):
             if value is not None:
                 raise SpecError(
                     f"{name} {value:g} sets a pull: give it with --scenario {' or '.join(PULLS)} "
@@ -164,7 +163,7 @@ def make_plan(
         sub = substrate if isinstance(substrate, Substrate) else Substrate(kind=substrate)
         study = replace(study, substrate=sub)
     fid = fid.for_substrate(study.substrate.kind)
-    pull = _pull_settings(study, fid, scenario, mu, max_pull, pull_step) if scenario in PULLS else None
+    pull = _pull_settings(study, fid, scenario, mu, max_pull, step) if scenario in PULLS else None
     designs = list(study.designs)
     if best_of is not None:
         designs = best_designs(best_of, designs, best)
@@ -181,7 +180,7 @@ def _pull_settings(
     scenario: str,
     mu: float | None,
     max_pull: float | None,
-    pull_step: float | None,
+    step: float | None,
 ) -> PullSettings:
     """A pull scenario's settings (the pull's defaults where None), checked at every load as
     :func:`cupflow.scenarios.pull.pull` checks them."""
@@ -191,7 +190,7 @@ def _pull_settings(
     settings = PullSettings(
         mu=DEFAULT_MU if mu is None else mu,
         max_mm=DEFAULT_MAX_MM if max_pull is None else max_pull,
-        step_mm=DEFAULT_STEP_MM if pull_step is None else pull_step,
+        step_mm=DEFAULT_STEP_MM if step is None else step,
     )
     for p in study.loads:
         check_pull(study.substrate, p, PULLS[scenario], settings.mu, fid, settings.max_mm, settings.step_mm)
