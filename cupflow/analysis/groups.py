@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 import pandas as pd
@@ -19,7 +20,7 @@ import pandas as pd
 from cupflow.errors import SpecError
 from cupflow.model.design import DESIGN_COLUMNS
 from cupflow.model.fidelity import SETTINGS, mesh_label
-from cupflow.model.ids import PULLS
+from cupflow.model.ids import PULLS, PullSettings, force_column
 
 #: Fidelities, most accurate first.
 FIDELITY_ORDER = ("hyperelastic", "linear")
@@ -30,10 +31,19 @@ SUBSTRATE_ORDER = ("rigid", "soft")
 #: The columns that tell one mesh from another (with the fidelity and the substrate).
 MESH_COLUMNS = ("mesh_size", "channel_size", "edge_size", "edge_mesh", "rim_size", "element")
 
-#: The columns of a pull's settings: the cases of a selection are pulled with one of them.
-PULL_SETTINGS = ("mu", "max_pull_mm", "pull_step_mm")
-
 _TOL = 1e-9
+
+_Loads = TypeVar("_Loads", pd.Series, np.ndarray)
+
+
+def load_tolerance(load: float) -> float:
+    """How far (kPa) a stored load may be from ``load`` and still be it: 1e-6 kPa, relative above 1 kPa."""
+    return 1e-6 * max(1.0, abs(load))
+
+
+def near_load(values: _Loads, load: float) -> _Loads:
+    """Which of ``values`` (loads in kPa) are ``load``, within :func:`load_tolerance`."""
+    return np.abs(values - load) <= load_tolerance(load)
 
 
 def _finite(v: object) -> bool:
@@ -155,13 +165,13 @@ class Selection:
     others: tuple[Group, ...] = field(default_factory=tuple)
     scenario: str = "attachment"
     other_scenarios: dict[str, int] = field(default_factory=dict)  # cases of the scenarios left out
-    pull: dict[str, float] | None = None  # a pull scenario's settings (PULL_SETTINGS)
+    pull: PullSettings | None = None  # a pull scenario's settings (one_pull_setting)
     other_pulls: tuple[str, ...] = ()  # notes on the pull settings left out
 
     @property
     def force(self) -> str:
         """The column the designs are ranked by: the force a pull resisted, else F."""
-        return "F_N" if self.pull is None else "max_force_N"
+        return force_column(self.scenario)
 
     @property
     def substrate(self) -> str:
@@ -195,8 +205,8 @@ class Selection:
         if self.pull is None:
             return ""
         return (
-            f"{PULLS[self.scenario]} pull at mu {self.pull['mu']:g} (to {self.pull['max_pull_mm']:g} mm, "
-            f"first step {self.pull['pull_step_mm']:g} mm)"
+            f"{PULLS[self.scenario]} pull at mu {self.pull.mu:g} (to {self.pull.max_mm:g} mm, "
+            f"first step {self.pull.step_mm:g} mm)"
         )
 
     @property
@@ -219,13 +229,17 @@ class Selection:
         loads = np.sort(ok["p_in_kPa"].unique())
         if load is None:
             load = float(loads[-1])
-        hit = loads[np.abs(loads - load) <= 1e-6 * max(1.0, abs(load))]
+        hit = loads[near_load(loads, load)]
         if hit.size == 0:
             raise SpecError(
                 f"no ok results at {load:g} kPa ({self.describe()}); stored loads are "
                 f"{', '.join(f'{v:g}' for v in loads)} kPa."
             )
-        return ok[np.abs(ok["p_in_kPa"] - hit[0]) <= 1e-6 * max(1.0, abs(load))], float(hit[0])
+        return ok[np.abs(ok["p_in_kPa"] - hit[0]) <= load_tolerance(load)], float(hit[0])
+
+    def faults(self, load: float) -> pd.DataFrame:
+        """The cases at ``load`` that are not ok (failed, not attached), every record of them."""
+        return self.cases[(self.cases["status"] != "ok") & near_load(self.cases["p_in_kPa"], load)]
 
 
 def _how_to_rank(scenario: str) -> str:
@@ -319,7 +333,7 @@ def choose(
     if counts:
         df = df[df["scenario"] == scenario]
     elsewhere = {str(k): int(n) for k, n in counts.items() if k != scenario}
-    pull: dict[str, float] | None = None
+    pull: PullSettings | None = None
     other_pulls: tuple[str, ...] = ()
     if scenario in PULLS:
         df, pull, other_pulls = one_pull_setting(df, scenario, mu)
@@ -358,7 +372,7 @@ def choose(
 
 def one_pull_setting(
     df: pd.DataFrame, scenario: str, mu: float | None = None
-) -> tuple[pd.DataFrame, dict[str, float] | None, tuple[str, ...]]:
+) -> tuple[pd.DataFrame, PullSettings | None, tuple[str, ...]]:
     """The pull cases of ``df`` pulled with one setting, the setting, and notes on the others.
 
     The friction is ``mu``, or the only one present (several, and none given, are refused:
@@ -398,8 +412,7 @@ def one_pull_setting(
             "then the longest travel, is taken)"
         )
     chosen = rows[(rows["pull_step_mm"] == step) & (rows["max_pull_mm"] == travel)]
-    setting = {"mu": float(hits[0]), "max_pull_mm": float(travel), "pull_step_mm": float(step)}
-    return chosen, setting, tuple(notes)
+    return chosen, PullSettings(float(hits[0]), float(travel), float(step)), tuple(notes)
 
 
 def pull_scenario(df: pd.DataFrame) -> str:

@@ -8,10 +8,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from cupflow.analysis.groups import Group, Selection, choose, groups, mesh_labels
+from cupflow.analysis.groups import Group, Selection, choose, groups, mesh_labels, near_load
 from cupflow.errors import SpecError
 from cupflow.model.design import DESIGN_COLUMNS, PRESETS, Design
 from cupflow.model.fidelity import DESCRIPTIONS
+from cupflow.store.schema import pull_columns
 
 #: The first columns of every ranking: the place, the design and its group.
 _PLACE = ("rank", "design", *DESIGN_COLUMNS, "substrate", "fidelity", "mesh", "mesh_size")
@@ -75,8 +76,9 @@ def selection(
         for name, value in given.items():
             if value is not None and value != getattr(data, name):
                 raise SpecError(f"{name} {value!r} differs from the selection's, {getattr(data, name)!r}.")
-        if mu is not None and (data.pull is None or abs(data.pull["mu"] - mu) > 1e-9 * max(1.0, abs(mu))):
-            raise SpecError(f"mu {mu:g} differs from the selection's pull settings, {data.pull!r}.")
+        if mu is not None and (data.pull is None or abs(data.pull.mu - mu) > 1e-9 * max(1.0, abs(mu))):
+            settings = None if data.pull is None else pull_columns(data.pull)
+            raise SpecError(f"mu {mu:g} differs from the selection's pull settings, {settings!r}.")
         return data
     return choose(data, substrate=substrate, fidelity=fidelity, mesh=mesh, scenario=scenario or "attachment", mu=mu)
 
@@ -116,8 +118,7 @@ def rank(
 def unranked(sel: Selection, load: float) -> dict[str, int]:
     """The cases of ``sel`` at ``load`` that have no force to rank, by status (``not_attached``,
     ``failed``): what a ranking of pulls leaves out."""
-    cases = sel.cases[np.abs(sel.cases["p_in_kPa"] - load) <= 1e-6 * max(1.0, abs(load))]
-    counts = cases.loc[cases["status"] != "ok", "status"].value_counts()
+    counts = sel.faults(load)["status"].value_counts()
     return {str(k): int(n) for k, n in sorted(counts.items())}
 
 
@@ -264,7 +265,7 @@ def paired_substrates(
     loads = np.sort(paired["p_in_kPa"].unique())
     if load is None:
         load = float(loads[-1])
-    paired = paired[np.abs(paired["p_in_kPa"] - load) <= 1e-6 * max(1.0, abs(load))]
+    paired = paired[near_load(paired["p_in_kPa"], load)]
     if paired.empty:
         raise SpecError(
             f"no paired results at {load:g} kPa; paired loads are {', '.join(f'{v:g}' for v in loads)} kPa."
