@@ -76,10 +76,13 @@ def pull_command(  # type: ignore[no-untyped-def]
     as a whole.  The hyperelastic fidelity, on the rigid plane or on the soft
     slab (--substrate soft), whose surface under the base is then split from it.
 
+    A lip that slides open as the friction takes hold of it is not attached,
+    with the friction it held at and slid open at (design1 needs about 2).
+
     \b
     Example:
-        cupflow pull --preset design1 --load 16 --direction normal --plot pull.png
-        cupflow pull --preset design1 --direction shear --mu 0.8 --json
+        cupflow pull --preset design1 --load 16 --mu 10 --direction normal --plot pull.png
+        cupflow pull --preset design1 --direction shear --mu 10 --json
     """
     design = design_from_kwargs(preset_name, options)
     sub = substrate_from_options(options)
@@ -109,8 +112,9 @@ def _echo(label: str, fid_text: str, r: Pull) -> None:
         click.echo(f"actuation failed: {a.reason}")
         return
     if r.reason == "not_attached":
-        where = f" (the gap starts at ({r.where[0]:.2f}, {r.where[1]:.2f}) mm)" if r.where else ""
-        click.echo(f"not attached: {r.reason_text}{where}; dP {a.dP_kPa:.3g} kPa")
+        where = f"; the gap starts at ({r.where[0]:.2f}, {r.where[1]:.2f}) mm" if r.where else ""
+        why = r.detail or r.reason_text
+        click.echo(f"not attached: {why}{where} (actuated with the lip sticking: dP {a.dP_kPa:.3g} kPa)")
         return
     click.echo(f"attached: F {a.F_N:.5g} N, dP {a.dP_kPa:.5g} kPa (base in contact)")
     click.echo(f"{'mm':>8} {'force N':>10} {'dP kPa':>10} {'contact mm^2':>13} {'slipping mm^2':>14} {'slid mm':>9}")

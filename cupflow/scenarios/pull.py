@@ -99,6 +99,11 @@ class Pull:
     timings: dict[str, float] = field(default_factory=dict)
     mesh: dict[str, Any] = field(default_factory=dict)
     detail: str = ""  # more on the ending: where the friction stopped taking hold
+    # As the friction took hold of the actuated lip (its coefficient coming down to mu): the
+    # smallest coefficient the lip held sealed at, and the largest it slid open at (None where
+    # it held at mu, or did not get that far).  A cup not attached at mu needs between the two.
+    mu_held: float | None = None
+    mu_slid_open: float | None = None
 
     @property
     def detached(self) -> bool:
@@ -143,6 +148,8 @@ class Pull:
             "reason": self.reason,
             "reason_text": self.reason_text,
             "where_mm": list(self.where) if self.where else None,
+            "mu_held": self.mu_held,
+            "mu_slid_open": self.mu_slid_open,
             "curve": [asdict(p) for p in self.curve],
             "timings": self.timings,
         }
@@ -254,11 +261,19 @@ def _from_record(report: Any, direction: str, load: float, mu: float, substrate:
     if not attached.ok:
         reason = "not_actuated"
     detail = ""
+    held = _positive(end.get("held_mu"))
+    slid_open = _positive(end.get("lost_mu"))
     if reason == "friction_hold" and isinstance(end.get("release_mu"), float):
         from cupflow.fidelities.hyperelastic.parse import REASONS
 
         code = str(end.get("release_code", ""))
         detail = f"stopped at mu {end['release_mu']:g}: {REASONS.get(code, code)}"
+        if held is not None:
+            detail += f"; the lip held at mu {held:.3g}"
+    if reason == "not_attached" and slid_open is not None:
+        detail = f"the lip slid open as the friction took hold, at mu {slid_open:.3g}"
+        if held is not None:
+            detail += f"; it held at mu {held:.3g}"
     broken = end.get("broken_s")
     detached_at = float(broken) if reason in DETACHED and isinstance(broken, float) and broken > 0 else None
     where = None
@@ -277,7 +292,14 @@ def _from_record(report: Any, direction: str, load: float, mu: float, substrate:
         timings=dict(report.timings),
         mesh=dict(report.mesh),
         detail=detail,
+        mu_held=held if reason in ("not_attached", "friction_hold") else None,
+        mu_slid_open=slid_open if reason == "not_attached" else None,
     )
+
+
+def _positive(v: object) -> float | None:
+    """A coefficient from the script's record: the script writes -1 for none."""
+    return float(v) if isinstance(v, float) and v > 0 else None
 
 
 def plot_pull(result: Pull, title: str, path: str, *, dpi: int = 150) -> str:

@@ -40,3 +40,19 @@ def test_design1_pulled_off_detaches_and_reports_no_state_past_it(tmp_path, subs
     t = doc["timings"]
     assert 0 < t["actuation_factorisations"] < t["factorisations"] and 0 < t["actuation_tangents"] < t["tangents"]
     assert 0 < t["actuation_s"] < t["freefem_s"]
+
+
+@pytest.mark.slow
+def test_a_lip_that_slides_open_as_the_friction_takes_hold_is_not_attached(tmp_path):
+    """Hard case: at mu 0.5 design1's actuated lip slides open as the friction takes hold (the lip
+    sticks while the channel is inflated).  The answer is a named ending with the friction the lip
+    held at and slid open at, 5 % apart and both above mu, never a curve."""
+    args = ["pull", "--preset", "design1", "--mesh-size", "3", "--load", "9", "--mu", "0.5", "--json"]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["reason"] == "not_attached" and not doc["detached"]
+    assert doc["curve"] == [] and doc["max_force_N"] is None and doc["where_mm"] is not None
+    held, lost = doc["mu_held"], doc["mu_slid_open"]
+    assert 0.5 < lost < held <= 1.06 * lost
+    assert f"{lost:.3g}" in doc["reason_text"] and f"{held:.3g}" in doc["reason_text"]
