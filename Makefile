@@ -28,11 +28,11 @@ venv:  ## the Python environment in .venv with cupflow installed (editable) and 
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[dev]'
 
-test:  ## the default test suite (real FreeFEM on coarse meshes, < 10 min)
-	$(BIN)/python -m pytest -q
+test:  ## the default test suite (real FreeFEM on coarse meshes, < 10 min), one pytest worker a core
+	$(BIN)/python -m pytest -q -n $(JOBS)
 
 test-all:  ## every test, the slow ones too
-	$(BIN)/python -m pytest -q -m ''
+	$(BIN)/python -m pytest -q -n $(JOBS) -m ''
 
 lint:  ## ruff and mypy
 	$(BIN)/ruff check cupflow tests benchmarks
