@@ -40,7 +40,7 @@ from cupflow.analysis.rank import (
     selection,
 )
 from cupflow.errors import SpecError
-from cupflow.model.ids import PULLS
+from cupflow.model.ids import PULL_HELD, PULLS
 
 FORMATS = (".png", ".svg", ".pdf")
 
@@ -470,7 +470,7 @@ def pulls(
     series = _series(sel, designs, top)
     held = 0
     for name, colour in _load_lines(ax, sel, series):
-        rows = series[name][series[name]["pull_end"] == "max_displacement"]
+        rows = series[name][series[name]["pull_end"].isin(PULL_HELD)]
         ax.plot(rows["p_in_kPa"], rows["max_force_N"], "o", mfc="white", mec=colour, ms=7, zorder=4, label="_held")
         held += len(rows)
     ax.axhline(0.0, color="0.35", lw=0.9, zorder=2)
@@ -482,7 +482,7 @@ def pulls(
     )
     handles, _ = ax.get_legend_handles_labels()
     if held:
-        label = f"still attached at {sel.pull.max_mm:g} mm (a lower bound)"
+        label = "still attached where the walk stopped (a lower bound)"
         handles.append(Line2D([], [], color="0.4", ls="none", marker="o", mfc="white", ms=7, label=label))
     ax.legend(handles=handles, fontsize=8, loc="best", title="design (best first)", title_fontsize=8)
     ax.grid(alpha=0.3)

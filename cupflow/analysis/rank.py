@@ -36,7 +36,7 @@ PULL_RANK_COLUMNS = (
 #: What a pull's ranking is by, in a line (docs/model.md, "Contact, seal and pull-off").
 PULL_FORCE = (
     "max_force_N: the largest force on the mount the cup resisted before it let go "
-    "(pull_end max_displacement: still attached at the largest displacement, a lower bound)."
+    "(pull_end max_displacement or pairing_limit: still attached where the walk stopped, a lower bound)."
 )
 
 #: What the sign of F means, in a line (docs/model.md, section 1).

@@ -19,6 +19,7 @@ from cupflow.cli.common import (
 )
 from cupflow.fidelities.hyperelastic.options import DEFAULT_MU
 from cupflow.model.design import DEFAULT_LOADS
+from cupflow.model.ids import PULL_HELD
 from cupflow.scenarios.pull import DEFAULT_MAX_MM, DEFAULT_STEP_MM, DIRECTIONS, Pull, plot_pull, pull
 
 
@@ -98,7 +99,7 @@ def pull_command(  # type: ignore[no-untyped-def]
         out = plot_pull(result, title, plot_path, dpi=dpi)
         if not as_json:
             click.echo(f"figure: {out}")
-    if not result.detached and result.reason not in ("max_displacement", "not_attached"):
+    if not result.detached and result.reason not in PULL_HELD | {"not_attached"}:
         click.echo(f"Error: the pull stopped before detachment: {result.reason_text}", err=True)
         click.get_current_context().exit(EXIT_FAILED_CASES)
 

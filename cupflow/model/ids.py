@@ -23,6 +23,11 @@ from cupflow.version import MODEL_VERSION
 #: to the load, then its mount pulled straight off the substrate or sideways.
 PULLS = {"pull-normal": "normal", "pull-shear": "shear"}
 
+#: A pull's endings still attached, its walk stopped short of detachment: at the largest
+#: displacement asked for, or where the lip has slid as far as the soft slab's pairing holds.
+#: The largest force over its curve is a lower bound of what the cup resists.
+PULL_HELD = frozenset({"max_displacement", "pairing_limit"})
+
 #: The scenarios a case can belong to: the attachment solve (``cupflow solve``, the sweeps'
 #: default), a point of a design's ballooning envelope (``cupflow envelope``, ``sweep
 #: --scenario envelope``) and a pull at one load (``cupflow pull``, ``sweep --scenario

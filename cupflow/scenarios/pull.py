@@ -46,6 +46,9 @@ ENDINGS = {
     "seal_open": "the seal opened: a gap runs from the chamber to the outside, the chamber vents",
     "sliding": "the lip slides: no node of it sticks any more (Coulomb's limit everywhere)",
     "max_displacement": "the mount reached the largest displacement asked for, still attached",
+    "pairing_limit": "still attached, but the lip has slid along the soft slab as far as the fixed pairing of its "
+    "faces with the slab's holds (half the lip's mean element edge): the largest force is a lower bound "
+    "(docs/model.md, 'Where this ends')",
     "step_budget": "the budget of pull steps ran out, still attached",
     "not_actuated": "the actuation did not reach the load",
     "not_attached": "the cup is not attached when actuated: its seal is open (the chamber shrinks and lifts the lip, "

@@ -149,11 +149,12 @@ COLUMN_DESCRIPTIONS: dict[str, str] = {
     "max_pull_mm": "pull: the mount's largest displacement asked for (NaN otherwise)",
     "pull_step_mm": "pull: the mount's first displacement step (NaN otherwise)",
     "max_force_N": "pull: the largest force on the mount the cup resisted over its converged, sealed curve; "
-    "a lower bound when pull_end is max_displacement (NaN: not attached, failed, or no pull)",
+    "a lower bound when pull_end is max_displacement or pairing_limit (NaN: not attached, failed, or no pull)",
     "detached_at_mm": "pull: the mount's displacement at detachment, bracketed by halving the last step "
     "(NaN: not detached)",
     "pull_end": "pull: how it ended: seal_open or sliding (detached), max_displacement (still attached at "
-    "max_pull_mm), not_attached, or the code of its failure (empty for no pull)",
+    "max_pull_mm), pairing_limit (still attached, the lip slid as far as the soft slab's pairing holds), "
+    "not_attached, or the code of its failure (empty for no pull)",
     "gap_x_mm": "pull, seal_open or not_attached: x of the chamber rim's point where the gap opens (NaN otherwise)",
     "gap_y_mm": "pull, seal_open or not_attached: y of the chamber rim's point where the gap opens (NaN otherwise)",
     "pull_curve": "pull: its converged curve, a JSON object of equal-length lists (displacement_mm, force_N, "

@@ -20,7 +20,7 @@ from typing import Any
 from cupflow.errors import CupflowError, SpecError
 from cupflow.model.design import Design, Substrate
 from cupflow.model.fidelity import Fidelity
-from cupflow.model.ids import PULLS, PullSettings, case_id
+from cupflow.model.ids import PULL_HELD, PULLS, PullSettings, case_id
 from cupflow.model.result import LoadResult, SolveReport
 from cupflow.scenarios.pull import Pull, PullPoint
 from cupflow.scenarios.pull import pull as default_pull
@@ -212,7 +212,7 @@ def pull_record(job: Job, outcome: JobOutcome) -> dict[str, Any]:
         rec["pull_curve"] = json.dumps({f.name: [getattr(q, f.name) for q in pulled.curve] for f in fields(PullPoint)})
     if pulled.reason == "not_attached":
         rec.update(status=NOT_ATTACHED, reason=pulled.reason_text)
-    elif pulled.detached or pulled.reason == "max_displacement":
+    elif pulled.detached or pulled.reason in PULL_HELD:
         rec.update(max_force_N=pulled.max_force_N, detached_at_mm=pulled.detached_at_mm)
     else:
         why = f"the pull stopped before detachment: {pulled.reason_text}"
@@ -228,7 +228,7 @@ def _pull_garbage(pulled: Pull) -> str:
         return f"the pull returned the ending {pulled.reason!r}"
     if any(not isinstance(q, PullPoint) or not _finite(q.force_N) for q in pulled.curve):
         return "the pull returned a curve with a non-finite force"
-    if pulled.detached or pulled.reason == "max_displacement":
+    if pulled.detached or pulled.reason in PULL_HELD:
         if not pulled.curve:
             return f"the pull ended {pulled.reason} without a converged state"
         if pulled.detached and not _finite(pulled.detached_at_mm):

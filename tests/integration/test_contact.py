@@ -13,12 +13,15 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
+from references import read_msh22
 
 from cupflow.fidelities.hyperelastic.options import ContactOptions, NewtonOptions, PullPath
 from cupflow.fidelities.hyperelastic.solve import solve_hyperelastic_mesh
 from cupflow.mesh.blocks import build_block_mesh, build_piston_mesh, build_ring_mesh, build_stack_mesh
 from cupflow.model.fidelity import Fidelity
+from cupflow.model.labels import BASE
 from cupflow.model.material import P0_KPA, Material
 
 pytestmark = pytest.mark.freefem
@@ -92,6 +95,38 @@ def test_a_block_pressed_on_a_frictionless_soft_slab_carries_its_pressure_unifor
         assert c["p_min"] == pytest.approx(c["p_max"], rel=1e-6)
         # the softer slab's corner spreads farther than the block's: the lip has slid on it
         assert sx > 2 * ux > 0 and 0.5 * (sx - ux) < c["slide"] <= math.sqrt(2) * (sx - ux) * (1 + 1e-6)
+
+
+def test_a_lip_slid_past_the_soft_slab_s_pairing_is_not_pulled(tmp_path):
+    """The same frictionless stack, to be pulled off: the press has slid the block along the slab
+    farther than a tenth of the base's mean element edge, so a pull with that limit ends
+    ``pairing_limit`` before its first step, and reports no state.  The limit is that share of
+    the edge of an equilateral triangle of the base faces' mean area, from the mesh's own faces."""
+    msh = tmp_path / "stack.msh"
+    build_stack_mesh(msh, side=10.0, height=5.0, slab_height=5.0, h=2.5)
+    rep = solve_hyperelastic_mesh(
+        msh,
+        [2.0],
+        V0=1.0,
+        area=25.0,
+        workdir=tmp_path,
+        fidelity=_fid(2.5),
+        gas="none",
+        options=PULL_OPTIONS,
+        slab_factor=1 / 3,
+        contact=FRICTIONLESS,
+        pull=PullPath(max_mm=0.5, step_mm=0.1, step_max_mm=0.2, pair_share=0.1),
+    )
+    rec = rep.record
+    xyz, _, tris, tags = read_msh22(msh)
+    base = tris[tags == BASE]
+    a, b, c = (xyz[base[:, k]] for k in range(3))
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum()
+    assert area == pytest.approx(25.0, rel=1e-9)
+    edge = math.sqrt(4 * area / (math.sqrt(3) * len(base)))
+    assert rec.pull_end["slide_limit"] == pytest.approx(0.1 * edge, rel=1e-6)
+    assert rec.contact_loads[0]["slide"] > rec.pull_end["slide_limit"]
+    assert rec.pull_end["reason"] == "pairing_limit" and rec.pull == []
 
 
 def test_a_stuck_interface_with_the_soft_slab_is_the_bond(tmp_path):

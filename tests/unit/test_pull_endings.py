@@ -45,6 +45,7 @@ def test_a_release_that_found_no_state_names_the_friction_it_held_at():
         {"reason": "seal_open", "broken_s": 0.13, "gap_x": 3.0, "gap_y": 7.8},
         {"reason": "not_attached", "gap_x": 3.0, "gap_y": 7.8},  # open before the friction took hold
         {"reason": "max_displacement", "broken_s": -1.0},
+        {"reason": "pairing_limit", "broken_s": -1.0, "slide_limit": 0.97},
     ],
 )
 def test_other_endings_carry_no_friction_bracket(end):

@@ -38,6 +38,7 @@ def test_an_unknown_direction_is_refused():
         PullPath(direction=(0.0, 0.0, 2.0)),
         PullPath(step_mm=1.0, step_max_mm=0.5),
         PullPath(held=(False, False, False)),
+        PullPath(pair_share=0.0),
         PullPath(direction=(1.0, 0.0, 0.0), held=(False, True, True)),
         PullPath(max_mm=float("nan")),
     ],

@@ -257,6 +257,7 @@ def _contact_values(contact: ContactOptions | None, pull: PullPath | None, krylo
             pull_budget=pull.budget,
             release_factor=float(pull.release_factor),
             release_steps=pull.release_steps,
+            pair_share=float(pull.pair_share),
         )
     return out
 

@@ -218,7 +218,8 @@ class PullPath:
     the detachment is bracketed to ``tol_mm``.  ``held``: which components of the mount's
     motion are prescribed (all three for a tool's rigid mount).  Before the mount moves, the
     friction takes hold of the actuated lip: its coefficient comes down from
-    ``release_factor`` times mu to mu in ``release_steps`` geometric steps (pull.idp)."""
+    ``release_factor`` times mu to mu in ``release_steps`` geometric steps (pull.idp).  On the
+    soft slab the walk ends once the lip has slid ``pair_share`` of its mean element edge."""
 
     direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
     max_mm: float = 5.0
@@ -230,6 +231,11 @@ class PullPath:
     held: tuple[bool, bool, bool] = (True, True, True)
     release_factor: float = 64.0
     release_steps: int = 6
+    # on a soft slab split from the base, the walk ends (``pairing_limit``) once a touching
+    # point of the lip has slid this share of the lip's mean element edge along the slab: the
+    # twin faces stay paired as meshed, which describes where the lip touches only while its
+    # slide is small against its elements (docs/model.md, "Where this ends")
+    pair_share: float = 0.5
 
     def check(self) -> None:
         d = self.direction
@@ -249,6 +255,7 @@ class PullPath:
         _check_int("pull budget", self.budget, 1, 10000)
         _check_number("pull release_factor", self.release_factor, low=1.0)
         _check_int("pull release_steps", self.release_steps, 1, 100)
+        _check_number("pull pair_share", self.pair_share, low=0.0)
         if len(self.held) != 3 or not all(isinstance(h, bool) for h in self.held) or not any(self.held):
             raise RenderError(f"pull held = {self.held!r} must be three booleans, at least one True.")
         if any(c != 0.0 and not h for c, h in zip(d, self.held, strict=True)):
