@@ -20,7 +20,7 @@ from cupflow.cli.common import (
 from cupflow.fidelities.hyperelastic.options import DEFAULT_MU
 from cupflow.model.design import DEFAULT_LOADS
 from cupflow.model.ids import PULL_HELD
-from cupflow.scenarios.pull import DEFAULT_MAX_MM, DEFAULT_STEP_MM, DIRECTIONS, Pull, plot_pull, pull
+from cupflow.scenarios.pull import DEFAULT_MAX_MM, DEFAULT_STEP_MM, DIRECTIONS, Pull, check_pull, plot_pull, pull
 
 
 @main.command(name="pull")
@@ -87,7 +87,8 @@ def pull_command(  # type: ignore[no-untyped-def]
     """
     design = design_from_kwargs(preset_name, options)
     sub = substrate_from_options(options)
-    fid = fidelity_from_options(options, sub)
+    # the fidelity the pull solves at (check_pull's: the pull's own mesh where the sizes are left out)
+    _, fid = check_pull(sub, load, direction, mu, fidelity_from_options(options, sub), max_pull, step)
     result = pull(design, sub, load, direction, mu=mu, fidelity=fid, max_mm=max_pull, step_mm=step, timeout=timeout)
     label = {"design": design.label(), "fidelity": fid.name, "mesh": fid.mesh_label()}
     if as_json:
@@ -125,7 +126,10 @@ def _echo(label: str, fid_text: str, r: Pull) -> None:
             f"{p.slip_area_mm2:14.4g} {p.slide_mm:9.3g}"
         )
     if r.max_force_N is not None:
-        click.echo(f"largest force resisted: {r.max_force_N:.4g} N")
+        click.echo(
+            f"largest force resisted: {r.max_force_N:.4g} N (the seal opens at the lip's nodes: this force moves "
+            "with the lip's mesh by 20-40 %, docs/model.md, 'Where this ends')"
+        )
     if r.substrate == "soft" and r.max_slide_mm is not None:
         click.echo(
             f"the lip slid at most {r.max_slide_mm:.3g} mm along the slab: its faces stay paired with the "

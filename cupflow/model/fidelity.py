@@ -66,6 +66,10 @@ class Settings:
     sized_solver: str
     #: The rim fallback at the production sizes (mm; aniso only), None for none.
     rim_fallback: float | None = None
+    #: A pull's uniform mesh (mm) with the sizes left out, None for the production sizes: the
+    #: base in contact multiplies a solve's cost by the active set's passes, and at the
+    #: production sizes (0.065 mm across the base's edges) a pull runs for hours.
+    contact_mesh: float | None = None
 
 
 #: Every fidelity's settings, the one table :class:`Fidelity` fills its defaults from.
@@ -105,6 +109,8 @@ SETTINGS: dict[str, Settings] = {
         production_solver="mumps-single-ooc",
         sized_solver="mumps-single",
         rim_fallback=0.25,
+        # the uniform 2 mm mesh of the pull figures (docs/model.md, "Contact, seal and pull-off")
+        contact_mesh=2.0,
     ),
 }
 
@@ -214,6 +220,20 @@ class Fidelity:
         if self == Fidelity(name=self.name, element=self.element, solver=self.solver):
             return Fidelity(name=self.name, element=self.element, solver=self.solver, edge_mesh="iso")
         return self
+
+    def for_contact(self) -> Fidelity:
+        """The fidelity a pull solves at: with the sizes left out (the production default on
+        either substrate), the uniform ``contact_mesh`` of :data:`SETTINGS` with the sized
+        solver, unless another solver was asked for; any other fidelity is itself."""
+        settings = SETTINGS[self.name]
+        size = settings.contact_mesh
+        defaults = [
+            Fidelity(name=self.name, element=self.element, solver=self.solver, edge_mesh=e) for e in EDGE_MESHES
+        ]
+        if size is None or self not in defaults:
+            return self
+        solver = None if self.solver == settings.production_solver else self.solver
+        return Fidelity(name=self.name, element=self.element, solver=solver, mesh_size=size)  # type: ignore[arg-type]
 
     def mesh_label(self) -> str:
         """The mesh in a few words, for headers and titles (:func:`mesh_label`)."""

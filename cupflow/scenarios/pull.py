@@ -176,7 +176,7 @@ def check_pull(
     """Refuse what :func:`pull` cannot take, before anything is meshed (each message names the
     value and what is allowed); return the load as checked and the fidelity for the substrate."""
     check_direction(direction)
-    fidelity = (fidelity or Fidelity()).for_substrate(substrate.kind)
+    fidelity = (fidelity or Fidelity()).for_substrate(substrate.kind).for_contact()
     if fidelity.name != "hyperelastic":
         raise DesignError(f"pull needs the hyperelastic fidelity (got {fidelity.name!r}).")
     (p,) = check_loads([load])

@@ -163,6 +163,8 @@ def make_plan(
         sub = substrate if isinstance(substrate, Substrate) else Substrate(kind=substrate)
         study = replace(study, substrate=sub)
     fid = fid.for_substrate(study.substrate.kind)
+    if scenario in PULLS:
+        fid = fid.for_contact()
     pull = _pull_settings(study, fid, scenario, mu, max_pull, step) if scenario in PULLS else None
     designs = list(study.designs)
     if best_of is not None:

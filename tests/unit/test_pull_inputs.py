@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 from click.testing import CliRunner
 
@@ -61,3 +63,29 @@ def test_bad_pull_paths_are_refused(path):
 def test_bad_contact_options_are_refused(opts):
     with pytest.raises(RenderError):
         opts.check()
+
+
+def test_a_pull_with_its_sizes_left_out_solves_on_its_own_uniform_mesh(tmp_path):
+    """At the production sizes (0.065 mm across the base's edges) a pull runs for hours: with the
+    sizes left out, the command and the pull sweeps alike take the pull's uniform mesh and the
+    sized solver; sizes or a solver given are kept."""
+    from cupflow import load_study
+    from cupflow.model.design import Substrate
+    from cupflow.model.fidelity import SETTINGS, resolve_fidelity
+    from cupflow.scenarios.pull import check_pull
+    from cupflow.study.plan import make_plan
+
+    size = SETTINGS["hyperelastic"].contact_mesh
+    for kind in ("rigid", "soft"):
+        _, fid = check_pull(Substrate(kind=kind), 16.0, fidelity=resolve_fidelity(substrate=kind))
+        assert (fid.mesh_size, fid.edge_size, fid.edge_mesh) == (size, None, "iso")
+        assert fid.solver == SETTINGS["hyperelastic"].sized_solver
+    sized = resolve_fidelity(mesh_size=3.0)
+    assert check_pull(Substrate(kind="rigid"), 9.0, fidelity=sized)[1] == sized
+    _, kept = check_pull(Substrate(kind="rigid"), 9.0, fidelity=resolve_fidelity(solver="mumps-keep"))
+    assert kept.mesh_size == size and kept.solver == "mumps-keep"
+    study = load_study(Path(__file__).parents[2] / "workflows" / "paper.toml")
+    plan = make_plan(study, tmp_path / "r.h5", fidelity="hyperelastic", scenario="pull-normal", limit=1)
+    assert plan.fidelity == check_pull(Substrate(kind="rigid"), 16.0)[1]
+    attach = make_plan(study, tmp_path / "a.h5", fidelity="hyperelastic", limit=1)
+    assert attach.fidelity == resolve_fidelity()
