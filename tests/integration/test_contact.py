@@ -37,19 +37,21 @@ def _fid(h: float) -> Fidelity:
 FRICTIONLESS = ContactOptions(mu=0.0, write_nodes=True, actuation_friction=True)
 
 
-def _pressed(msh, loads, wd, probes, fidelity, contact, slab_factor=1.0):
-    """A block pressed by each load on its top (the mesh's ``channel``), no gas."""
+def _pressed(msh, loads, wd, probes, fidelity, contact, slab_factor=1.0, area=25.0, pull=None):
+    """A block pressed by each load on its top (the mesh's ``channel``), no gas; then pulled
+    along ``pull``, given one (with the pull's Newton options)."""
     return solve_hyperelastic_mesh(
         msh,
         loads,
         V0=1.0,
-        area=25.0,
+        area=area,
         workdir=wd,
         fidelity=fidelity,
         gas="none",
         probes=probes,
         slab_factor=slab_factor,
         contact=contact,
+        **({"options": PULL_OPTIONS, "pull": pull} if pull is not None else {}),
     )
 
 
@@ -104,19 +106,8 @@ def test_a_lip_slid_past_the_soft_slab_s_pairing_is_not_pulled(tmp_path):
     the edge of an equilateral triangle of the base faces' mean area, from the mesh's own faces."""
     msh = tmp_path / "stack.msh"
     build_stack_mesh(msh, side=10.0, height=5.0, slab_height=5.0, h=2.5)
-    rep = solve_hyperelastic_mesh(
-        msh,
-        [2.0],
-        V0=1.0,
-        area=25.0,
-        workdir=tmp_path,
-        fidelity=_fid(2.5),
-        gas="none",
-        options=PULL_OPTIONS,
-        slab_factor=1 / 3,
-        contact=FRICTIONLESS,
-        pull=PullPath(max_mm=0.5, step_mm=0.1, step_max_mm=0.2, pair_share=0.1),
-    )
+    pull = PullPath(max_mm=0.5, step_mm=0.1, step_max_mm=0.2, pair_share=0.1)
+    rep = _pressed(msh, [2.0], tmp_path, [], _fid(2.5), FRICTIONLESS, 1 / 3, pull=pull)
     rec = rep.record
     xyz, _, tris, tags = read_msh22(msh)
     base = tris[tags == BASE]
@@ -195,18 +186,8 @@ def test_a_pressed_block_sheared_sticks_until_mu_times_its_normal_force(tmp_path
     msh = tmp_path / "block.msh"
     build_block_mesh(msh, side=10.0, height=5.0, h=2.5)
     mu = 0.4
-    rep = solve_hyperelastic_mesh(
-        msh,
-        [2.0],
-        V0=1.0,
-        area=100.0,
-        workdir=tmp_path,
-        fidelity=_fid(2.5),
-        gas="none",
-        options=PULL_OPTIONS,
-        contact=ContactOptions(mu=mu),
-        pull=PullPath(direction=(1.0, 0.0, 0.0), held=(True, True, False), max_mm=2.0, step_mm=0.05, step_max_mm=0.2),
-    )
+    pull = PullPath(direction=(1.0, 0.0, 0.0), held=(True, True, False), max_mm=2.0, step_mm=0.05, step_max_mm=0.2)
+    rep = _pressed(msh, [2.0], tmp_path, [], _fid(2.5), ContactOptions(mu=mu), area=100.0, pull=pull)
     rec = rep.record
     assert rec.pull_end["reason"] == "sliding"
     forces = [row["force"] for row in rec.pull]
