@@ -127,8 +127,9 @@ def _echo(label: str, fid_text: str, r: Pull) -> None:
         )
     if r.max_force_N is not None:
         click.echo(
-            f"largest force resisted: {r.max_force_N:.4g} N (the seal opens at the lip's nodes: this force moves "
-            "with the lip's mesh by 20-40 %, docs/model.md, 'Where this ends')"
+            f"largest force resisted: {r.max_force_N:.4g} N (the seal opens at the lip's nodes: on a lip about one "
+            "element across, as on the uniform 2 mm mesh, this is about 30 % below finer meshes', docs/model.md, "
+            "'Where this ends')"
         )
     if r.substrate == "soft" and r.max_slide_mm is not None:
         click.echo(
