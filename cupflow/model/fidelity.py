@@ -217,9 +217,14 @@ class Fidelity:
         (``production_iso`` of :data:`SETTINGS`); any other fidelity is itself."""
         if kind == "rigid" or self.edge_mesh != "aniso":
             return self
-        if self == Fidelity(name=self.name, element=self.element, solver=self.solver):
+        if self.sizes_left_out():
             return Fidelity(name=self.name, element=self.element, solver=self.solver, edge_mesh="iso")
         return self
+
+    def sizes_left_out(self) -> bool:
+        """Whether this is its edge mesh's production default: every size, and all but the
+        element and the solver, as :data:`SETTINGS` fills them in."""
+        return self == Fidelity(name=self.name, element=self.element, solver=self.solver, edge_mesh=self.edge_mesh)
 
     def for_contact(self) -> Fidelity:
         """The fidelity a pull solves at: with the sizes left out (the production default on
@@ -227,10 +232,7 @@ class Fidelity:
         solver, unless another solver was asked for; any other fidelity is itself."""
         settings = SETTINGS[self.name]
         size = settings.contact_mesh
-        defaults = [
-            Fidelity(name=self.name, element=self.element, solver=self.solver, edge_mesh=e) for e in EDGE_MESHES
-        ]
-        if size is None or self not in defaults:
+        if size is None or not self.sizes_left_out():
             return self
         solver = None if self.solver == settings.production_solver else self.solver
         return Fidelity(name=self.name, element=self.element, solver=solver, mesh_size=size)  # type: ignore[arg-type]

@@ -295,8 +295,10 @@ def _from_record(report: Any, direction: str, load: float, mu: float, substrate:
         timings=dict(report.timings),
         mesh=dict(report.mesh),
         detail=detail,
-        mu_held=held if reason in ("not_attached", "friction_hold") else None,
-        mu_slid_open=slid_open if reason == "not_attached" else None,
+        # the script writes them only where the friction could not take hold (its not_attached
+        # or friction_hold), after an actuation that reached the load
+        mu_held=held,
+        mu_slid_open=slid_open,
     )
 
 
