@@ -206,7 +206,8 @@ def test_a_ring_held_by_a_fixed_suction_shares_it_with_the_mount(tmp_path):
     """Hard case: a pull that unloads the lip to a thin ring.  A ring on the plane, its chamber
     held at a fixed suction s, pulled off: at every converged state the mount and the plane
     together carry the gas's resultant: s times the chamber's opening, and at most s times the wet
-    gap under the lifted lip more; the walk ends at the seal opening or with a named reason."""
+    gap under the lifted lip more; the walk ends at the seal opening, once the mount has taken the
+    suction's pull off the lip."""
     msh = tmp_path / "ring.msh"
     inner = 5.0
     build_ring_mesh(msh, outer=8.0, inner=inner, height=6.0, cavity_height=2.0, h=1.5)
@@ -226,7 +227,9 @@ def test_a_ring_held_by_a_fixed_suction_shares_it_with_the_mount(tmp_path):
         pull=PullPath(max_mm=1.0, step_mm=0.01, step_max_mm=0.05, tol_mm=1e-3),
     )
     rec = rep.record
-    assert rec.pull_end["reason"] in {"seal_open", "diverged", "inversion", "maxit", "contact"}
+    # the lip unloads to a thin ring whose last points open: the walk closes the bracket on it
+    assert rec.pull_end["reason"] == "seal_open"
+    assert 0.0 < rec.pull_end["broken_s"] - rec.pull_end["last_s"] <= 1e-3 * (1 + 1e-9)
     for row in rec.pull:
         # the gas's resultant: s times the chamber's opening, plus the projection of the wet
         # gap under the lifted lip (at most its undeformed area)
@@ -234,3 +237,8 @@ def test_a_ring_held_by_a_fixed_suction_shares_it_with_the_mount(tmp_path):
         assert suction * area * (1 - 3e-2) < carried < suction * (area + row["wet_area"]) * (1 + 3e-2)
     held = suction * area
     assert max(row["force"] for row in rec.pull) > 0.9 * held
+    # it opens at the load where the mount has taken the gas's pull off the lip: the plane
+    # carries under a sixth of what it carried before the pull (all of the suction's resultant)
+    first, last = rec.pull[0], rec.pull[-1]
+    assert first["normal"] > 0.95 * held
+    assert last["normal"] < first["normal"] / 6
