@@ -296,7 +296,12 @@ class Fidelity:
 #: 18 k unknowns, 1.5-1.6 s CPU per design (gmsh + FreeFEM + parsing; 2.3-2.4 s
 #: wall with other jobs holding the machine at load 3).  Its F is a ranking
 #: estimate (up to about 17 % of the largest |F| off), not a value to quote.
-SCREENING = Fidelity(name="linear", mesh_size=4.0, channel_size=1.5, netgen=False, quadrature="exact")
+#: Single-precision factors refined in double (``mumps-single``, the same numbers as MUMPS, so
+#: the same case ids): design1 1.52-1.69 s against 1.86-1.94 s with MUMPS_seq, design3 1.30-1.36
+#: against 1.40-1.64 s, three solves each alone, F the same to 8 digits (docs/performance.md).
+SCREENING = Fidelity(
+    name="linear", mesh_size=4.0, channel_size=1.5, netgen=False, quadrature="exact", solver="mumps-single"
+)
 
 #: The shortlist of the designer's study (``cupflow sweep --shortlist M``): the screening's best
 #: M at the hyperelastic fidelity on a uniform 2 mm mesh, to choose the designs the production
