@@ -297,8 +297,9 @@ class Fidelity:
 #: wall with other jobs holding the machine at load 3).  Its F is a ranking
 #: estimate (up to about 17 % of the largest |F| off), not a value to quote.
 #: Single-precision factors refined in double (``mumps-single``, the same numbers as MUMPS, so
-#: the same case ids): design1 1.52-1.69 s against 1.86-1.94 s with MUMPS_seq, design3 1.30-1.36
-#: against 1.40-1.64 s, three solves each alone, F the same to 8 digits (docs/performance.md).
+#: the same case ids): a third less memory and a little faster, design3 1.36-1.38 s against
+#: 1.53-1.56 s alone, a 2-worker sweep of 252 designs 3 min 25 s against 3 min 32 s
+#: (docs/performance.md, "Screening and its agreement").
 SCREENING = Fidelity(
     name="linear", mesh_size=4.0, channel_size=1.5, netgen=False, quadrature="exact", solver="mumps-single"
 )
