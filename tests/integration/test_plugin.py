@@ -226,8 +226,11 @@ def test_solver_defaults_and_the_ids_they_share() -> None:
     assert Fidelity(name="hyperelastic").solver == Fidelity(name="linear").solver == "mumps-single-ooc"
     # a mesh the caller sized: in core
     assert Fidelity(name="hyperelastic", mesh_size=2.0).solver == "mumps-single"
-    assert Fidelity(name="linear", mesh_size=2.0).solver == "mumps" and SCREENING.solver == "mumps"
+    assert Fidelity(name="linear", mesh_size=2.0).solver == "mumps"
+    # the screening: single-precision factors refined in double, its cases MUMPS_seq's
+    assert SCREENING.solver == "mumps-single"
     d, sub = preset("design1"), Substrate()
+    assert case_id(d, sub, 16.0, SCREENING) == case_id(d, sub, 16.0, dataclasses.replace(SCREENING, solver="mumps"))
     plugin_solvers = ("mumps-keep", "mumps-ooc", "mumps-single", "mumps-single-ooc")
     ids = {s: case_id(d, sub, 16.0, Fidelity(name="linear", solver=s)) for s in ("mumps", *plugin_solvers, "umfpack64")}
     # the same answers (the same factorisation, or refined to 1e-12 |b|): files resume across them
