@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import pytest
@@ -56,3 +57,34 @@ def test_a_lip_that_slides_open_as_the_friction_takes_hold_is_not_attached(tmp_p
     held, lost = doc["mu_held"], doc["mu_slid_open"]
     assert 0.5 < lost < held <= 1.06 * lost
     assert f"{lost:.3g}" in doc["reason_text"] and f"{held:.3g}" in doc["reason_text"]
+
+
+# the pull's production setting (uniform 2 mm, docs/performance.md "Pull-off"): design1 at 16 kPa,
+# as `make pulls` runs it; the soft shear pull (about 18 minutes) runs with `make pulls` only
+@pytest.mark.slow
+@pytest.mark.parametrize(("substrate", "direction"), [("rigid", "normal"), ("rigid", "shear"), ("soft", "normal")])
+def test_design1_at_the_pull_s_production_setting_holds_more_than_its_suction_force(substrate, direction):
+    """Hard case: the production-mesh pulls, each to its detachment.  Every state of the curve
+    obeys Boyle's law (closed form) and is sealed; the walk starts from the attached state and
+    ends at a detachment past its last state; the cup resists more than its attachment force F;
+    pulled straight off, the chamber grows, so the suction rises at every state."""
+    from cupflow.model.material import P0_KPA
+
+    args = ["pull", "--preset", "design1", "--mesh-size", "2", "--load", "16", "--mu", "10"]
+    r = CliRunner().invoke(main, [*args, "--direction", direction, "--substrate", substrate, "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["mesh"] == "uniform 2 mm" and doc["reason"] in {"seal_open", "sliding"} and doc["detached"]
+    curve, attached = doc["curve"], doc["attached"]
+    assert len(curve) >= 3 and all(row["sealed"] for row in curve)
+    v0 = 490.87  # design1's chamber (Boyle's reference volume)
+    for row in curve:
+        assert (P0_KPA + row["dP_kPa"]) * (v0 + row["dV_mm3"]) == pytest.approx(P0_KPA * v0, rel=1e-6)
+    first = curve[0]
+    assert first["displacement_mm"] == 0.0 and abs(first["force_N"]) < 0.01 * doc["max_force_N"]
+    assert first["dP_kPa"] == pytest.approx(attached["dP_kPa"], rel=0.02)
+    assert doc["detached_at_mm"] > curve[-1]["displacement_mm"]
+    assert doc["max_force_N"] == max(row["force_N"] for row in curve) > attached["F_N"] > 0
+    if direction == "normal":
+        suction = [-row["dP_kPa"] for row in curve]
+        assert all(b > a for a, b in itertools.pairwise(suction))
