@@ -1,7 +1,7 @@
 """Contact at the base and pull-off: the contact model's F against the bonded F, and pulls.
 
     PYTHONPATH=. python benchmarks/pull.py [--mesh-size 2] [--load 16] [--presets design1,design2,design3]
-        [--pulls normal,shear] [--mu 0.5] [--substrate rigid|soft]
+        [--pulls normal,shear] [--mu 0.5] [--substrate rigid|soft] [--nonsymmetric]
 
 For each preset: the attachment F with the base bonded (today's model) and with the base in
 unilateral contact (the pull's actuation, the lip sticking), their difference, the share of the
@@ -9,6 +9,8 @@ base left touching, and each solve's wall time (on the soft slab the contact sol
 bonded one split at the base); then, for each preset and direction, one pull:
 its largest force, where and how it detached, its wall time over the bonded solve's, and the
 actuation's share of it (seconds on the script's clock; factorisations, the actuation's of all).
+``--nonsymmetric`` stores the pulls' tangents whole (the exact tangent; run_pull's note says why
+it is not the default).
 Figures go to docs/performance.md and docs/model.md.
 """
 
@@ -19,7 +21,7 @@ import tempfile
 import time
 
 from cupflow import PRESETS
-from cupflow.fidelities.hyperelastic.options import ContactOptions
+from cupflow.fidelities.hyperelastic.options import ContactOptions, NewtonOptions
 from cupflow.fidelities.hyperelastic.solve import solve_hyperelastic_mesh
 from cupflow.mesh import build_mesh
 from cupflow.model.design import Substrate
@@ -35,9 +37,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pulls", default="normal,shear")
     ap.add_argument("--mu", type=float, default=0.5)
     ap.add_argument("--substrate", choices=("rigid", "soft"), default="rigid")
+    ap.add_argument("--nonsymmetric", action="store_true", help="the pulls' tangents stored whole")
     args = ap.parse_args(argv)
     fid = resolve_fidelity("hyperelastic", mesh_size=args.mesh_size, substrate=args.substrate)
     sub = Substrate(kind=args.substrate)
+    newton = NewtonOptions(symmetric=False) if args.nonsymmetric else NewtonOptions()
     bonded_s: dict[str, float] = {}
     print(f"uniform {args.mesh_size:g} mm, {args.load:g} kPa, {args.substrate} substrate")
     print(
@@ -80,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.presets.split(","):
         for direction in args.pulls.split(","):
             t0 = time.perf_counter()
-            r = pull(PRESETS[name], sub, args.load, direction, mu=args.mu, fidelity=fid, step_mm=0.01)
+            r = pull(PRESETS[name], sub, args.load, direction, mu=args.mu, fidelity=fid, step_mm=0.01, newton=newton)
             wall = time.perf_counter() - t0
             mf = r.max_force_N if r.max_force_N is not None else float("nan")
             at = r.detached_at_mm if r.detached_at_mm is not None else float("nan")

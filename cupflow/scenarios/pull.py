@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from cupflow.errors import DesignError
-from cupflow.fidelities.hyperelastic.options import DEFAULT_MU, ContactOptions, PullPath
+from cupflow.fidelities.hyperelastic.options import DEFAULT_MU, ContactOptions, NewtonOptions, PullPath
 from cupflow.fidelities.hyperelastic.solve import run_pull
 from cupflow.freefem import render
 from cupflow.freefem.runner import Workdir
@@ -206,9 +206,10 @@ def pull(
     keep: str | os.PathLike[str] | None = None,
     templates: str | os.PathLike[str] | None = None,
     timeout: float | None = None,
+    newton: NewtonOptions = NewtonOptions(),
 ) -> Pull:
     """Actuate ``design`` to ``load`` (kPa) and pull its mount along ``direction`` until it
-    detaches or has moved ``max_mm``."""
+    detaches or has moved ``max_mm``; ``newton``: the Newton options of both (run_pull)."""
     p, fidelity = check_pull(substrate, load, direction, mu, fidelity, max_mm, step_mm)
     vec = DIRECTIONS[direction]
     contact = ContactOptions(mu=float(mu))
@@ -235,6 +236,7 @@ def pull(
             templates=templates,
             timeout=timeout,
             t0=t0,
+            options=newton,
         )
     return _from_record(report, direction, p, float(mu), substrate)
 

@@ -415,13 +415,18 @@ def run_pull(
     templates: str | os.PathLike[str] | None,
     timeout: float | None,
     t0: float,
+    options: NewtonOptions = NewtonOptions(),
 ) -> SolveReport:
     """Actuate the design on the mesh in ``wd`` to ``load`` with its base in contact, then pull
     (``report.record.pull``).  An actuation a folding rim stops (:data:`FOLD_CODES`) is run
-    again, pull and all, on the coarser rim of ``fidelity.rim_fallback``."""
-    # the contact's tangent is symmetric (a slipping point's friction is frozen, cupflow_yeoh):
-    # the bonded solve's storage
-    options = NewtonOptions()
+    again, pull and all, on the coarser rim of ``fidelity.rim_fallback``.
+
+    ``options``: by default the bonded solve's symmetric storage.  The contact's own terms are
+    symmetric (a slipping point's friction is frozen, cupflow_yeoh), but with the base free the
+    follower pressure's stiffness is not, at the chamber's rim: the lower triangle leaves that
+    part out, which slows Newton without moving its answer.  ``NewtonOptions(symmetric=False)``
+    makes the tangent exact yet costs more in factorisations than it saves in iterations
+    (docs/performance.md, "Pull-off")."""
 
     def once(fid: Fidelity, folder: Path, keep_in: str | os.PathLike[str] | None, mesh: MeshInfo) -> SolveReport:
         return _run_mesh(
