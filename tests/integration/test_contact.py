@@ -242,3 +242,39 @@ def test_a_ring_held_by_a_fixed_suction_shares_it_with_the_mount(tmp_path):
     first, last = rec.pull[0], rec.pull[-1]
     assert first["normal"] > 0.95 * held
     assert last["normal"] < first["normal"] / 6
+
+
+def test_the_cup_s_tangent_in_contact_matches_finite_differences_stored_whole(tmp_path):
+    """design1 actuated with its base in contact (3 mm, 2 kPa): the tangent stored whole
+    matches the residual's directional derivative to O(eps), the contact's penalty and the
+    chamber's follower pressure at the base's free rim included.  In the symmetric storage the
+    pulls use, the follower pressure's non-symmetric part at that rim is left out: its error
+    stops falling with eps (run_pull says why it stays the default)."""
+    from cupflow.mesh import build_mesh
+    from cupflow.model.design import PRESETS, Substrate
+
+    design = PRESETS["design1"]
+    msh = tmp_path / "cup.msh"
+    build_mesh(design, Substrate(), _fid(3.0), msh, contact=True)
+    errs = {}
+    for symmetric in (False, True):
+        rep = solve_hyperelastic_mesh(
+            msh,
+            [2.0],
+            V0=design.V0,
+            area=design.A,
+            workdir=tmp_path / str(symmetric),
+            fidelity=_fid(3.0),
+            contact=ContactOptions(mu=10.0),
+            options=NewtonOptions(symmetric=symmetric),
+            fd_check=True,
+        )
+        assert rep.results[0].ok
+        errs[symmetric] = [err for _eps, err, *_ in rep.record.fdcheck]  # eps = 1e-2 ... 1e-7
+    whole, half = errs[False], errs[True]
+    assert whole[4] < 1e-5  # eps = 1e-6
+    for k in (1, 2, 3):
+        assert whole[k] / whole[k + 1] == pytest.approx(10.0, rel=0.05)
+    # the half matrix's error has a floor: the same at eps = 1e-6 and 1e-7, a hundred times the
+    # whole matrix's there
+    assert half[5] > 100 * whole[5] and half[5] == pytest.approx(half[4], rel=0.1)
