@@ -4,7 +4,8 @@ Each check has a closed form or an independent calculation: a laterally free blo
 by a uniform pressure carries it uniformly on the plane; a rubber column pulled out of a rigid
 cylinder over a gas layer follows Boyle's law; a pressed block sheared sticks until its
 tangential force reaches mu times its normal force; a ring held down by a chamber at a fixed
-suction carries, with the mount, exactly that suction's force.  On the soft slab, split from
+suction carries, with the mount, exactly that suction's force; design1's tangent in contact
+matches the residual's finite differences.  On the soft slab, split from
 the block at their interface: pressed without friction, the pressure is uniform again; stuck, the
 solve is the bonded mesh's.
 """
