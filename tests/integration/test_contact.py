@@ -20,14 +20,16 @@ from references import read_msh22
 
 from cupflow.fidelities.hyperelastic.options import ContactOptions, NewtonOptions, PullPath
 from cupflow.fidelities.hyperelastic.solve import solve_hyperelastic_mesh
+from cupflow.mesh import build_mesh
 from cupflow.mesh.blocks import build_block_mesh, build_piston_mesh, build_ring_mesh, build_stack_mesh
+from cupflow.model.design import PRESETS, Substrate
 from cupflow.model.fidelity import Fidelity
 from cupflow.model.labels import BASE
 from cupflow.model.material import P0_KPA, Material
 
 pytestmark = pytest.mark.freefem
 
-PULL_OPTIONS = NewtonOptions()  # what run_pull solves with: the contact tangent is symmetric
+PULL_OPTIONS = NewtonOptions()  # what run_pull solves with by default: the symmetric storage
 
 
 def _fid(h: float) -> Fidelity:
@@ -251,9 +253,6 @@ def test_the_cup_s_tangent_in_contact_matches_finite_differences_stored_whole(tm
     chamber's follower pressure at the base's free rim included.  In the symmetric storage the
     pulls use, the follower pressure's non-symmetric part at that rim is left out: its error
     stops falling with eps (run_pull says why it stays the default)."""
-    from cupflow.mesh import build_mesh
-    from cupflow.model.design import PRESETS, Substrate
-
     design = PRESETS["design1"]
     msh = tmp_path / "cup.msh"
     build_mesh(design, Substrate(), _fid(3.0), msh, contact=True)

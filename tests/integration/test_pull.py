@@ -9,8 +9,26 @@ import pytest
 from click.testing import CliRunner
 
 from cupflow.cli import main
+from cupflow.model.design import PRESETS
+from cupflow.model.material import P0_KPA
 
 pytestmark = pytest.mark.freefem
+
+
+def _walked_from_attachment_to_detachment(doc: dict) -> list[dict]:
+    """A pull's JSON: it detached, every point of its curve is sealed, the walk starts from the
+    attached state and the detachment comes after its last point; the curve."""
+    assert doc["reason"] in {"seal_open", "sliding"} and doc["detached"]
+    curve = doc["curve"]
+    assert curve and all(row["sealed"] for row in curve)
+    first = curve[0]
+    # the small-pull limit: the friction taking hold of the actuated lip (mu 10: few points slip)
+    # leaves the attached state all but unchanged, with the mount now held
+    assert first["displacement_mm"] == 0.0 and abs(first["force_N"]) < 0.01 * doc["max_force_N"]
+    assert first["dP_kPa"] == pytest.approx(doc["attached"]["dP_kPa"], rel=0.02)
+    assert doc["detached_at_mm"] > curve[-1]["displacement_mm"]
+    assert doc["max_force_N"] == max(row["force_N"] for row in curve)
+    return curve
 
 
 @pytest.mark.parametrize("substrate", ["rigid", pytest.param("soft", marks=pytest.mark.slow)])
@@ -26,16 +44,7 @@ def test_design1_pulled_off_detaches_and_reports_no_state_past_it(tmp_path, subs
     doc = json.loads(r.stdout)
     assert doc["fidelity"] == "hyperelastic" and doc["direction"] == "normal" and doc["mesh"] == "uniform 3 mm"
     assert doc["substrate"] == substrate and doc["max_slide_mm"] >= 0.0
-    assert doc["reason"] in {"seal_open", "sliding"} and doc["detached"]
-    curve = doc["curve"]
-    assert curve and all(row["sealed"] for row in curve)
-    first = curve[0]
-    # the small-pull limit: the friction taking hold of the actuated lip (mu 10: few points slip)
-    # leaves the attached state all but unchanged, with the mount now held
-    assert first["displacement_mm"] == 0.0 and abs(first["force_N"]) < 0.01 * doc["max_force_N"]
-    assert first["dP_kPa"] == pytest.approx(doc["attached"]["dP_kPa"], rel=0.02)
-    assert doc["detached_at_mm"] > curve[-1]["displacement_mm"]
-    assert doc["max_force_N"] == max(row["force_N"] for row in curve)
+    _walked_from_attachment_to_detachment(doc)
     assert fig.stat().st_size > 10_000
     # the actuation's cost is told from the walk's: a part of the whole run's, which pulls on
     t = doc["timings"]
@@ -68,23 +77,17 @@ def test_design1_at_the_pull_s_production_setting_holds_more_than_its_suction_fo
     obeys Boyle's law (closed form) and is sealed; the walk starts from the attached state and
     ends at a detachment past its last state; the cup resists more than its attachment force F;
     pulled straight off, the chamber grows, so the suction rises at every state."""
-    from cupflow.model.material import P0_KPA
-
     args = ["pull", "--preset", "design1", "--mesh-size", "2", "--load", "16", "--mu", "10"]
     r = CliRunner().invoke(main, [*args, "--direction", direction, "--substrate", substrate, "--json"])
     assert r.exit_code == 0, r.output
     doc = json.loads(r.stdout)
-    assert doc["mesh"] == "uniform 2 mm" and doc["reason"] in {"seal_open", "sliding"} and doc["detached"]
-    curve, attached = doc["curve"], doc["attached"]
-    assert len(curve) >= 3 and all(row["sealed"] for row in curve)
-    v0 = 490.87  # design1's chamber (Boyle's reference volume)
+    assert doc["mesh"] == "uniform 2 mm"
+    curve = _walked_from_attachment_to_detachment(doc)
+    assert len(curve) >= 3
+    v0 = PRESETS["design1"].V0  # Boyle's reference volume
     for row in curve:
         assert (P0_KPA + row["dP_kPa"]) * (v0 + row["dV_mm3"]) == pytest.approx(P0_KPA * v0, rel=1e-6)
-    first = curve[0]
-    assert first["displacement_mm"] == 0.0 and abs(first["force_N"]) < 0.01 * doc["max_force_N"]
-    assert first["dP_kPa"] == pytest.approx(attached["dP_kPa"], rel=0.02)
-    assert doc["detached_at_mm"] > curve[-1]["displacement_mm"]
-    assert doc["max_force_N"] == max(row["force_N"] for row in curve) > attached["F_N"] > 0
+    assert doc["max_force_N"] > doc["attached"]["F_N"] > 0
     if direction == "normal":
         suction = [-row["dP_kPa"] for row in curve]
         assert all(b > a for a, b in itertools.pairwise(suction))
