@@ -128,6 +128,8 @@ class Pull:
         from cupflow.fidelities.hyperelastic.parse import REASONS
 
         text = ENDINGS.get(self.reason) or REASONS.get(self.reason, self.reason)
+        if self.reason not in ENDINGS and self.reason in REASONS:
+            text += " even with the smallest pull step"
         return f"{text} ({self.detail})" if self.detail else text
 
     def to_json(self) -> dict[str, Any]:

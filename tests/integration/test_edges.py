@@ -316,6 +316,7 @@ class _FakeRuns:
         self.calls: list[tuple[float | None, list[float]]] = []
         self.meshes: list[float | None] = []
         self.dp_min: list[float | None] = []
+        self.inversion_ends: list[bool | None] = []
 
     def mesh(self, design, path, **kw):
         from cupflow.mesh.gmsh import MeshInfo
@@ -330,6 +331,7 @@ class _FakeRuns:
 
         self.calls.append((fidelity.rim_size, list(loads)))
         self.dp_min.append(None if options is None else options.dp_min)
+        self.inversion_ends.append(None if options is None else options.inversion_ends)
         fallback = fidelity.rim_fallback is None
         out = []
         for p in loads:
@@ -374,6 +376,8 @@ def test_rim_fallback_solves_the_loads_not_reached_again_on_a_coarser_rim(fake_r
     from cupflow.fidelities.hyperelastic.solve import FOLD_DP_KPA
 
     assert fake.dp_min == [FOLD_DP_KPA, None] and FOLD_DP_KPA > NewtonOptions().dp_min
+    # an inverted element ends the first run at once; the fallback cuts its steps as any walk
+    assert fake.inversion_ends == [True, None] and not NewtonOptions().inversion_ends
     r2, r9, r16 = report.results
     assert [r.status for r in report.results] == ["ok", "ok", "ok"]
     assert r2.F_N == 2.0 and "rim_fallback" not in r2.extras  # the first run's number stays

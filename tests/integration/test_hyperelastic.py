@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -38,8 +39,11 @@ def yeoh_P(F: np.ndarray, m: Material = MAT) -> np.ndarray:
     return dW * a * (2 * F - 2.0 / 3.0 * I1 * T) + m.kappa * (J - 1) * J * T
 
 
-def uniaxial_stretches(sigma: float, m: Material = MAT) -> tuple[float, float]:
-    """Stretches (axial, lateral) of a Yeoh block under uniaxial Cauchy stress sigma."""
+def uniaxial_stretches(
+    sigma: float, m: Material = MAT, guess: tuple[float, float] | None = None
+) -> tuple[float, float]:
+    """Stretches (axial, lateral) of a Yeoh block under uniaxial Cauchy stress sigma (``guess``:
+    where the root search starts, the small-strain answer unless given)."""
     from scipy.optimize import fsolve
 
     def eqs(v: np.ndarray) -> list[float]:
@@ -47,10 +51,10 @@ def uniaxial_stretches(sigma: float, m: Material = MAT) -> tuple[float, float]:
         P = yeoh_P(np.diag([l1, l2, l2]), m)
         return [P[0, 0] * l1 / (l1 * l2 * l2) - sigma, P[1, 1]]
 
-    sol, _info, ier, msg = fsolve(
-        eqs, [1.0 + sigma / (3 * m.mu), 1.0 - sigma / (6 * m.mu)], xtol=1e-14, full_output=True
-    )
-    assert ier == 1, msg
+    start = guess or (1.0 + sigma / (3 * m.mu), 1.0 - sigma / (6 * m.mu))
+    sol, _info, ier, msg = fsolve(eqs, list(start), xtol=1e-14, full_output=True)
+    # a root to rounding, whether or not fsolve could still improve on it
+    assert ier == 1 or max(abs(e) for e in eqs(sol)) < 1e-9 * max(1.0, abs(sigma)), msg
     return float(sol[0]), float(sol[1])
 
 
@@ -222,6 +226,42 @@ def test_tangent_matches_finite_differences_block(block: Path, tmp_path: Path, e
     # O(eps): each decade of eps takes a decade off the error (until rounding)
     for k in (1, 2, 3):
         assert errs[k] / errs[k + 1] == pytest.approx(10.0, rel=0.05)
+
+
+@pytest.mark.freefem
+def test_an_inversion_ends_the_walk_only_when_asked(block: Path, tmp_path: Path) -> None:
+    """The block squeezed by 300 kPa (three times E) in one load step: an iterate inverts it.  The
+    walk cuts the step and reaches the closed form, the block a fifth of its length; with
+    ``inversion_ends`` (the first run before a rim fallback) it gives up on that first step, with
+    no numbers and the step named."""
+    p = 300.0
+    walk = NewtonOptions(dp_init=p, dp_max=p)
+    out = {}
+    for ends in (False, True):
+        rep = solve_hyperelastic_mesh(
+            block,
+            [p],
+            V0=1.0,
+            area=1.0,
+            workdir=tmp_path / str(ends),
+            gas="none",
+            probes=[(2.0, 1.0, 1.0)],
+            options=replace(walk, inversion_ends=ends),
+        )
+        out[ends] = rep
+    cut, ended = out[False], out[True]
+    steps = cut.record.steps  # type: ignore[attr-defined]
+    assert steps[0][3] == "inversion" and steps[-1][3] == "ok" and len(steps) > 2
+    assert cut.results[0].ok
+    l1, _l2 = uniaxial_stretches(-p, guess=(0.2, 2.2))
+    assert l1 < 0.25  # far past the linear answer's inversion
+    ux = cut.record.probes[0][0][0]  # type: ignore[attr-defined]
+    assert ux == pytest.approx(2.0 * (l1 - 1), rel=1e-5)
+    r = ended.results[0]
+    assert ended.record.steps == steps[:1]  # type: ignore[attr-defined]
+    assert r.status == "failed" and r.F_N is None and r.dV_mm3 is None
+    assert r.extras["reason_code"] == "inversion"
+    assert "on a load step of 300 kPa" in r.reason, r.reason
 
 
 @pytest.mark.freefem

@@ -18,17 +18,17 @@ RESULT_FILE = "result.txt"
 #: Human-readable meaning of the template's reason codes.
 REASONS = {
     "ok": "converged",
-    "inversion": "an element inverted (det F <= 0 at a quadrature point) even with the smallest load step",
-    "diverged": "Newton diverged even with the smallest load step",
-    "maxit": "Newton did not converge within the iteration limit even with the smallest load step",
-    "solver_error": "the linear solver failed (or gave NaN) even with the smallest load step",
+    "inversion": "an element inverted (det F <= 0 at a quadrature point)",
+    "diverged": "Newton diverged",
+    "maxit": "Newton did not converge within the iteration limit",
+    "solver_error": "the linear solver failed (or gave NaN)",
     "step_budget": "the budget of load steps ran out",
     "jump": "each load step converged only on another branch (a jump in the compliance of more than "
-    "limit_ratio times the last step's: snap-through) even with the smallest load step",
+    "limit_ratio times the last step's: snap-through)",
     "limit_point": "a limit point: the channel's compliance grew without bound (it balloons) and no larger load "
     "has a nearby equilibrium",
     "not_reached": "an earlier load was not reached",
-    "contact": "the contact's active set did not settle (nodes kept opening and closing) even with the smallest step",
+    "contact": "the contact's active set did not settle (nodes kept opening and closing)",
 }
 
 
@@ -214,6 +214,9 @@ def load_results(rec: RunRecord, loads: Sequence[float], V0: float, area: float,
                 code = "solver_error"
             text = REASONS.get(code, code)
             last = d.get("last_p")
+            step = d.get("last_step")
+            if isinstance(step, float) and step > 0.0 and code != "not_reached":
+                text += f" on a load step of {step:.4g} kPa"
             if isinstance(last, float) and code != "not_reached":
                 text += f"; last converged load {last:g} kPa"
             if code == "limit_point":
