@@ -316,7 +316,6 @@ class _FakeRuns:
         self.calls: list[tuple[float | None, list[float]]] = []
         self.meshes: list[float | None] = []
         self.dp_min: list[float | None] = []
-        self.inversion_ends: list[bool | None] = []
 
     def mesh(self, design, path, **kw):
         from cupflow.mesh.gmsh import MeshInfo
@@ -331,7 +330,6 @@ class _FakeRuns:
 
         self.calls.append((fidelity.rim_size, list(loads)))
         self.dp_min.append(None if options is None else options.dp_min)
-        self.inversion_ends.append(None if options is None else options.inversion_ends)
         fallback = fidelity.rim_fallback is None
         out = []
         for p in loads:
@@ -376,8 +374,6 @@ def test_rim_fallback_solves_the_loads_not_reached_again_on_a_coarser_rim(fake_r
     from cupflow.fidelities.hyperelastic.solve import FOLD_DP_KPA
 
     assert fake.dp_min == [FOLD_DP_KPA, None] and FOLD_DP_KPA > NewtonOptions().dp_min
-    # an inverted element ends the first run at once; the fallback cuts its steps as any walk
-    assert fake.inversion_ends == [True, None] and not NewtonOptions().inversion_ends
     r2, r9, r16 = report.results
     assert [r.status for r in report.results] == ["ok", "ok", "ok"]
     assert r2.F_N == 2.0 and "rim_fallback" not in r2.extras  # the first run's number stays
@@ -412,10 +408,10 @@ def test_rim_fallback_that_fails_too_keeps_both_reasons(fake_runs):
 @pytest.mark.slow
 def test_design1_rim_folds_and_the_fallback_reaches_16_kpa(tmp_path):
     """design1 at the production default (0.065 mm across the edges, the 0.25 mm rim fallback):
-    its sharp rim folds before 16 kPa (the first run's step past 9 kPa inverts an element, which
-    ends it; a walk that cut its steps would invert or diverge near 14 kPa), the fallback's
-    0.25 mm rim reaches it; 2 and 9 kPa stay the first mesh's.  About 7-10 minutes.  (The fold
-    depends on the load path: with loads 9 and 16 alone the 0.1 mm mesh passed 14.8 kPa.)"""
+    its sharp rim folds before 16 kPa (an element inverts or Newton diverges near 14.4 kPa),
+    the fallback's 0.25 mm rim reaches it; 2 and 9 kPa stay the first mesh's.  About 20
+    minutes.  (The fold depends on the load path: with loads 9 and 16 alone the 0.1 mm mesh
+    passed 14.8 kPa.)"""
     fid = Fidelity(name="hyperelastic")
     assert fid.rim_fallback == 0.25
     report = solve(PRESETS["design1"], [2.0, 9.0, 16.0], fidelity=fid, workdir=tmp_path)

@@ -229,27 +229,26 @@ def test_tangent_matches_finite_differences_block(block: Path, tmp_path: Path, e
 
 
 @pytest.mark.freefem
-def test_an_inversion_ends_the_walk_only_when_asked(block: Path, tmp_path: Path) -> None:
+def test_a_step_that_inverts_is_cut_and_a_walk_stopped_early_names_its_step(block: Path, tmp_path: Path) -> None:
     """The block squeezed by 300 kPa (three times E) in one load step: an iterate inverts it.  The
-    walk cuts the step and reaches the closed form, the block a fifth of its length; with
-    ``inversion_ends`` (the first run before a rim fallback) it gives up on that first step, with
-    no numbers and the step named."""
+    walk cuts the step and reaches the closed form, the block a fifth of its length.  A walk whose
+    smallest step is 200 kPa gives up on that first step, with no numbers and the step named (as
+    the rim fallback's first run gives up at 2 kPa, not at the walk's own 0.01)."""
     p = 300.0
     walk = NewtonOptions(dp_init=p, dp_max=p)
     out = {}
-    for ends in (False, True):
-        rep = solve_hyperelastic_mesh(
+    for dp_min in (walk.dp_min, 200.0):
+        out[dp_min] = solve_hyperelastic_mesh(
             block,
             [p],
             V0=1.0,
             area=1.0,
-            workdir=tmp_path / str(ends),
+            workdir=tmp_path / f"{dp_min:g}",
             gas="none",
             probes=[(2.0, 1.0, 1.0)],
-            options=replace(walk, inversion_ends=ends),
+            options=replace(walk, dp_min=dp_min),
         )
-        out[ends] = rep
-    cut, ended = out[False], out[True]
+    cut, ended = out[walk.dp_min], out[200.0]
     steps = cut.record.steps  # type: ignore[attr-defined]
     assert steps[0][3] == "inversion" and steps[-1][3] == "ok" and len(steps) > 2
     assert cut.results[0].ok

@@ -28,10 +28,6 @@ class NewtonOptions:
     slow_ratio: float = 0.8  # three late iterations with r_k > slow_ratio * r_(k-1): diverged
     limit_ratio: float = 8.0  # channel compliance above this times its initial value: limit point
     predictor: bool = True  # secant predictor from the two last converged states
-    # an inverted element ends the walk at once instead of cutting the load step: with a coarser
-    # rim to go to, an inversion is the fold's signature (solve.py, FOLD_CODES), and every cut
-    # step after it costs a factorisation and dozens of preconditioner solves
-    inversion_ends: bool = False
     p_floor: float = 1e-3  # kPa, floor of the residual's load scale
     tgv: float = 1e30
     # Broyden steps on one factorisation (Kelley's inverse update, H0 = the last tangent's
@@ -118,10 +114,8 @@ class NewtonOptions:
             )
         if self.dp_min > self.dp_init or self.dp_init > self.dp_max:
             raise RenderError("Newton options need dp_min <= dp_init <= dp_max.")
-        if not isinstance(self.symmetric, (bool, type(None))) or not all(
-            isinstance(v, bool) for v in (self.predictor, self.inversion_ends)
-        ):
-            raise RenderError("Newton options symmetric, predictor and inversion_ends must be True or False.")
+        if not isinstance(self.symmetric, (bool, type(None))) or not isinstance(self.predictor, bool):
+            raise RenderError("Newton options symmetric and predictor must be True or False.")
         if self.grow < 1.0:
             raise RenderError("Newton option grow must be >= 1.")
         if self.assembly not in ASSEMBLIES:

@@ -256,9 +256,8 @@ def run(
     are solved again on a coarser rim when ``fidelity.rim_fallback`` says so."""
     if fidelity.rim_fallback is None:
         return _run_mesh(design, substrate, loads, fidelity, wd, info, keep, templates, timeout, t0)
-    # with a coarser rim to go to, the first run gives up at the fold's signature: an inverted
-    # element, or a walk cut below FOLD_DP_KPA
-    first = replace(NewtonOptions(), dp_min=FOLD_DP_KPA, inversion_ends=True)
+    # with a coarser rim to go to, a walk cut below FOLD_DP_KPA gives up at once
+    first = replace(NewtonOptions(), dp_min=FOLD_DP_KPA)
     report = _run_mesh(design, substrate, loads, fidelity, wd, info, keep, templates, timeout, t0, first)
     return _rim_fallback(design, substrate, fidelity, wd, keep, templates, timeout, report, t0)
 
@@ -319,10 +318,9 @@ FOLD_CODES = frozenset({"inversion", "diverged", "maxit", "step_budget"})
 #: With a rim fallback to go to, the first run's smallest load step (kPa; the walk's own is
 #: NewtonOptions.dp_min, 0.01): a walk cut below it is taken for a folding rim, and the loads left
 #: go to the coarser rim at once instead of creeping on, each cut step there costing a
-#: factorisation and dozens of preconditioner solves.  An inverted element ends the first run at
-#: once (NewtonOptions.inversion_ends): design1 inverts on its first try past 9 kPa, and cutting
-#: that step only found the 12.5 kPa state no one asked for (docs/performance.md, "The
-#: hyperelastic production setting").
+#: factorisation and dozens of preconditioner solves.  design1 alone, `benchmarks/solve_one.py`:
+#: 747.7 s at 0.5 kPa (five cuts past 13.375 kPa), 542.0 s at 2 kPa (two cuts, 12.5 kPa), the same
+#: F(16) = 0.7460 N; design3, which does not fold and never cuts, 135.9 s.
 FOLD_DP_KPA = 2.0
 
 
