@@ -409,7 +409,7 @@ def test_rim_fallback_that_fails_too_keeps_both_reasons(fake_runs):
 def test_design1_rim_folds_and_the_fallback_reaches_16_kpa(tmp_path):
     """design1 at the production default (0.065 mm across the edges, the 0.25 mm rim fallback):
     its sharp rim folds before 16 kPa (an element inverts or Newton diverges near 14.4 kPa),
-    the fallback's 0.25 mm rim reaches it; 2 and 9 kPa stay the first mesh's.  About 20
+    the fallback's 0.25 mm rim reaches it; 2 and 9 kPa stay the first mesh's.  About 8-10
     minutes.  (The fold depends on the load path: with loads 9 and 16 alone the 0.1 mm mesh
     passed 14.8 kPa.)"""
     fid = Fidelity(name="hyperelastic")
