@@ -10,6 +10,7 @@ import itertools
 import math
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -21,6 +22,7 @@ from cupflow.fidelities.hyperelastic.parse import RunRecord, load_results, parse
 from cupflow.fidelities.hyperelastic.solve import solve_hyperelastic_mesh
 from cupflow.model.fidelity import Fidelity
 from cupflow.model.material import Material
+from cupflow.model.result import SolveReport
 
 MAT = Material()
 
@@ -159,6 +161,15 @@ def block(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return block_mesh(tmp_path_factory.mktemp("block") / "block.msh")
 
 
+#: the block's loaded far corner, where the probes read the displacement
+CORNER = (2.0, 1.0, 1.0)
+
+
+def solve_block(block: Path, p: float, workdir: Path, **kw: Any) -> SolveReport:
+    """The block under the follower traction ``p`` (kPa) on its far end: no gas, no chamber."""
+    return solve_hyperelastic_mesh(block, [p], V0=1.0, area=1.0, workdir=workdir, gas="none", **kw)
+
+
 #: full Newton with a tight tolerance: the reference the quadratic-convergence tests need
 # full Newton: a tangent factorised at every iteration (neither Broyden nor Newton-Krylov)
 NEWTON = NewtonOptions(symmetric=True, broyden=0, krylov=0, rtol=1e-9, vtol=1e-11)
@@ -181,15 +192,12 @@ def _ratios(seq: list[float], floor: float = 1e-12) -> list[float]:
 def test_homogeneous_stretch_matches_closed_form(block: Path, tmp_path: Path, element: str) -> None:
     """Uniaxial tension (follower traction 12 kPa) and compression of a Yeoh block: F and P exact."""
     for p in (-12.0, 8.0):  # p < 0 pulls
-        rep = solve_hyperelastic_mesh(
+        rep = solve_block(
             block,
-            [p],
-            V0=1.0,
-            area=1.0,
-            workdir=tmp_path / f"{element}{p}",
-            gas="none",
+            p,
+            tmp_path / f"{element}{p}",
             fidelity=Fidelity(name="hyperelastic", element=element),
-            probes=[(2.0, 1.0, 1.0)],
+            probes=[CORNER],
         )
         rec: RunRecord = rep.record  # type: ignore[attr-defined]
         assert rep.results[0].ok
@@ -210,16 +218,7 @@ def test_homogeneous_stretch_matches_closed_form(block: Path, tmp_path: Path, el
 @pytest.mark.parametrize("element", ["p2p1", "p2"])
 def test_tangent_matches_finite_differences_block(block: Path, tmp_path: Path, element: str) -> None:
     """Directional derivative of the residual vs the tangent: error ~ eps (first order)."""
-    rep = solve_hyperelastic_mesh(
-        block,
-        [-10.0],
-        V0=1.0,
-        area=1.0,
-        workdir=tmp_path,
-        gas="none",
-        fd_check=True,
-        fidelity=Fidelity(name="hyperelastic", element=element),
-    )
+    rep = solve_block(block, -10.0, tmp_path, fd_check=True, fidelity=Fidelity(name="hyperelastic", element=element))
     fd = rep.record.fdcheck  # type: ignore[attr-defined]
     errs = [err for _eps, err, *_ in fd]  # eps = 1e-2 ... 1e-7
     assert errs[4] < 1e-5  # eps = 1e-6
@@ -238,15 +237,8 @@ def test_a_step_that_inverts_is_cut_and_a_walk_stopped_early_names_its_step(bloc
     walk = NewtonOptions(dp_init=p, dp_max=p)
     out = {}
     for dp_min in (walk.dp_min, 200.0):
-        out[dp_min] = solve_hyperelastic_mesh(
-            block,
-            [p],
-            V0=1.0,
-            area=1.0,
-            workdir=tmp_path / f"{dp_min:g}",
-            gas="none",
-            probes=[(2.0, 1.0, 1.0)],
-            options=replace(walk, dp_min=dp_min),
+        out[dp_min] = solve_block(
+            block, p, tmp_path / f"{dp_min:g}", probes=[CORNER], options=replace(walk, dp_min=dp_min)
         )
     cut, ended = out[walk.dp_min], out[200.0]
     steps = cut.record.steps  # type: ignore[attr-defined]
@@ -265,13 +257,10 @@ def test_a_step_that_inverts_is_cut_and_a_walk_stopped_early_names_its_step(bloc
 
 @pytest.mark.freefem
 def test_newton_converges_quadratically_block(block: Path, tmp_path: Path) -> None:
-    rep = solve_hyperelastic_mesh(
+    rep = solve_block(
         block,
-        [-10.0],
-        V0=1.0,
-        area=1.0,
-        workdir=tmp_path,
-        gas="none",
+        -10.0,
+        tmp_path,
         # full Newton with direct solves: the rate tests the tangent (Newton-Krylov's forcing
         # stops each linear solve as soon as the rate no longer needs more)
         options=NewtonOptions(broyden=0, krylov=0, rtol=1e-9, vtol=1e-11),

@@ -214,11 +214,12 @@ def load_results(rec: RunRecord, loads: Sequence[float], V0: float, area: float,
                 code = "solver_error"
             text = REASONS.get(code, code)
             last = d.get("last_p")
-            step = d.get("last_step")
-            if isinstance(step, float) and step > 0.0 and code != "not_reached":
-                text += f" on a load step of {step:.4g} kPa"
-            if isinstance(last, float) and code != "not_reached":
-                text += f"; last converged load {last:g} kPa"
+            if code != "not_reached":
+                step = d.get("last_step")
+                if isinstance(step, float) and step > 0.0:
+                    text += f" on a load step of {step:.4g} kPa"
+                if isinstance(last, float):
+                    text += f"; last converged load {last:g} kPa"
             if code == "limit_point":
                 text += (
                     f" (channel compliance dV_channel/dp_in {d.get('slope_channel', math.nan):.4g} mm^3/kPa, "
