@@ -1,4 +1,4 @@
-"""Solve one design: mesh it, run its fidelity, return the results.
+"""Solve one design: run its fidelity (which meshes it), return the results.
 
 The fidelity's module (:mod:`cupflow.fidelities`) renders its script, runs FreeFEM and
 parses the answer; a FreeFEM failure raises :class:`~cupflow.errors.SolveError` naming
@@ -13,9 +13,7 @@ import time
 from collections.abc import Iterable
 
 from cupflow import fidelities
-from cupflow.freefem.render import MESH_FILE
 from cupflow.freefem.runner import Workdir
-from cupflow.mesh import build_mesh
 from cupflow.model.design import Design, Substrate
 from cupflow.model.fidelity import Fidelity
 from cupflow.model.loads import check_loads
@@ -48,9 +46,8 @@ def solve(
     run = fidelities.runner(fidelity.name).run
     t0 = time.perf_counter()
     with Workdir(workdir) as wd:
-        info = build_mesh(design, substrate, fidelity, wd / MESH_FILE)
         report: SolveReport = run(
-            design, substrate, loads_l, fidelity, wd, info, keep=keep, templates=templates, timeout=timeout, t0=t0
+            design, substrate, loads_l, fidelity, wd, keep=keep, templates=templates, timeout=timeout, t0=t0
         )
         report.workdir = str(wd) if workdir is not None else ""
     return report

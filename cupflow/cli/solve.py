@@ -111,6 +111,15 @@ def _echo_table(design: Design, fid: Fidelity, report: SolveReport, soft: bool) 
             click.echo(f"{r.p_in_kPa:9g} {r.dV_mm3:12.5g} {r.dP_kPa:12.5g} {r.F_N:10.5g}{lift}  ok{how}")
         else:
             click.echo(f"{r.p_in_kPa:9g} {'-':>12} {'-':>12} {'-':>10}  failed: {r.reason}")
+    fell = [r.extras["rim_fallback"] for r in report.results if "rim_fallback" in r.extras]
+    ahead = next((f for f in fell if "forecast" in f), None)
+    if ahead is not None:
+        f = ahead["forecast"]
+        click.echo(
+            f"The rim was forecast to fold (the screening's rim strain at {f['load_kPa']:g} kPa is "
+            f"{f['rim_strain']:.3f}, at or below {f['threshold']:g}): every load was solved on the "
+            f"{ahead['rim_size_mm']:g} mm rim."
+        )
     if fid.name == "linear":
         click.echo("F is the small-strain estimate: drop --fidelity linear for the large-deformation answer.")
     click.echo("F > 0: suction holds the cup on; F < 0: the chamber shrinks and the cup pushes itself off.")

@@ -1,9 +1,11 @@
 """The fidelities: how a meshed design becomes results, one module each, found by name.
 
-Each fidelity module has ``run(design, substrate, loads, fidelity, workdir, mesh_info, *, keep,
-templates, timeout, t0) -> SolveReport``: it renders its template, runs FreeFEM
-(:mod:`cupflow.freefem.runner`), parses its result file and applies its own fallback.
-:func:`cupflow.solve.solve` meshes the design and hands it to the module this registry names.
+Each fidelity module has ``run(design, substrate, loads, fidelity, workdir, *, keep, templates,
+timeout, t0) -> SolveReport``: it meshes the design in ``workdir``, renders its template, runs
+FreeFEM (:mod:`cupflow.freefem.runner`), parses its result file and applies its own fallback.  The
+module meshes, not its caller, because which mesh to build can depend on the design: the
+hyperelastic fidelity sends a design whose rim is forecast to fold to the coarser rim at once.
+:func:`cupflow.solve.solve` hands the design to the module this registry names.
 A new fidelity is a module here, a line in :data:`REGISTRY` and a name in
 :data:`cupflow.model.fidelity.FIDELITIES` with its settings.
 """

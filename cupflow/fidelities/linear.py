@@ -37,7 +37,7 @@ from cupflow.freefem.render import (
     substrate_context,
 )
 from cupflow.freefem.runner import DEFAULT_TIMEOUT_S, LOG_FILE, SCRIPT_FILE, Workdir, log_tail, run_freefem
-from cupflow.mesh.gmsh import MeshInfo
+from cupflow.mesh import build_mesh
 from cupflow.model.design import Design, Substrate
 from cupflow.model.fidelity import Fidelity
 from cupflow.model.labels import SURFACES
@@ -203,7 +203,8 @@ def coupled_results(
     return out
 
 
-def _vtu_name(p: float) -> str:
+def vtu_name(p: float) -> str:
+    """The file name of the coupled displacement at load ``p`` (kPa) that ``keep`` writes."""
     return render.fname(f"displacement_p{p:g}.vtu", quote=False)
 
 
@@ -224,7 +225,7 @@ def write_coupled_vtu(workdir: Path, dest: Path, results: Sequence[LoadResult]) 
         u = r.p_in_kPa * uc + r.dP_kPa * uk
         cells = [c for c in mc.cells if c.type == "tetra"]
         mesh = meshio.Mesh(mc.points, cells, point_data={"displacement": u})
-        path = dest / _vtu_name(r.p_in_kPa)
+        path = dest / vtu_name(r.p_in_kPa)
         mesh.write(path)
         written.append(path)
     return written
@@ -345,14 +346,15 @@ def run(
     loads: list[float],
     fidelity: Fidelity,
     wd: Path,
-    info: MeshInfo,
     *,
     keep: str | os.PathLike[str] | None,
     templates: str | os.PathLike[str] | None,
     timeout: float | None,
     t0: float,
 ) -> SolveReport:
-    """The linear fidelity on the design's mesh in ``wd``: one FreeFEM run, every load coupled exactly."""
+    """The linear fidelity on the design's mesh, built in ``wd``: one FreeFEM run, every load
+    coupled exactly."""
+    info = build_mesh(design, substrate, fidelity, wd / MESH_FILE)
     report = SolveReport(results=[])
     report.mesh.update(info.to_dict())
     report.mesh.pop("mesh_s", None)

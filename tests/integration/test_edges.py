@@ -316,6 +316,7 @@ class _FakeRuns:
         self.calls: list[tuple[float | None, list[float]]] = []
         self.meshes: list[float | None] = []
         self.dp_min: list[float | None] = []
+        self.forecasts: list[float] = []
 
     def mesh(self, design, path, **kw):
         from cupflow.mesh.gmsh import MeshInfo
@@ -348,13 +349,25 @@ class _FakeRuns:
 
 @pytest.fixture
 def fake_runs(monkeypatch):
+    """Installs :class:`_FakeRuns`; ``rim_strain`` is the fold forecast the fake screening gives
+    (None: the screening fails), -0.01 by default, a rim that does not fold."""
     import cupflow.mesh
+    from cupflow.errors import SolveError
+    from cupflow.fidelities.hyperelastic import fold
     from cupflow.fidelities.hyperelastic import solve as hyperelastic
 
-    def install(**kw):
+    def install(rim_strain: float | None = -0.01, **kw):
         fake = _FakeRuns(**kw)
         monkeypatch.setattr(cupflow.mesh, "build_cup_mesh", fake.mesh)
         monkeypatch.setattr(hyperelastic, "_run_mesh", fake.run)
+
+        def forecast(design, substrate, load, wd, *, templates, timeout):
+            fake.forecasts.append(load)
+            if rim_strain is None:
+                raise SolveError("the screening failed")
+            return fold.Forecast(rim_strain=rim_strain, load_kPa=load, tetrahedra=400, seconds=2.0)
+
+        monkeypatch.setattr(fold, "forecast", forecast)
         return fake
 
     return install
@@ -385,6 +398,63 @@ def test_rim_fallback_solves_the_loads_not_reached_again_on_a_coarser_rim(fake_r
     assert report.timings["freefem_s"] == 20.0 and report.timings["mesh_s"] == 2.0
     assert report.peak_memory_MB == 300.0
     assert (tmp_path / "rim_fallback").is_dir()
+    assert fake.forecasts == [16.0]  # the forecast looks at the largest load
+    assert report.timings["forecast_s"] == 2.0
+
+
+@pytest.mark.parametrize("rim_strain", [-0.2, -0.086])
+def test_a_rim_forecast_to_fold_goes_to_the_coarser_rim_at_once(fake_runs, tmp_path, rim_strain):
+    fake = fake_runs(rim_strain=rim_strain, fold_at=9.0)
+    report = solve(DESIGN, [2.0, 9.0, 16.0], fidelity=FALLBACK, workdir=tmp_path)
+    assert fake.meshes == [0.25]  # no first mesh: one mesh, one walk
+    assert fake.calls == [(0.25, [2.0, 9.0, 16.0])] and fake.dp_min == [None]
+    assert [r.F_N for r in report.results] == [4.0, 18.0, 32.0]
+    for r in report.results:
+        facts = r.extras["rim_fallback"]
+        assert facts["rim_size_mm"] == 0.25 and facts["forecast"]["rim_strain"] == rim_strain
+        assert facts["first_reason"].startswith("fold forecast: the rim's mean smallest principal strain at 16 kPa")
+    assert report.mesh["unknowns"] == 500  # the facts of the mesh solved
+    assert report.timings["forecast_s"] == 2.0
+
+
+def test_a_failed_forecast_leaves_the_first_mesh_to_find_the_fold(fake_runs):
+    fake = fake_runs(rim_strain=None, fold_at=9.0)
+    report = solve(DESIGN, [2.0, 9.0, 16.0], fidelity=FALLBACK)
+    assert fake.meshes == [None, 0.25] and len(fake.calls) == 2
+    assert all(r.ok for r in report.results) and "forecast_s" not in report.timings
+
+
+def test_the_forecast_reads_the_strain_of_a_known_field():
+    """The smallest principal strain of an affine displacement is that of its gradient's
+    symmetric part, on any tetrahedron (numpy's eigenvalues of the matrix written out)."""
+    from cupflow.fidelities.hyperelastic.fold import smallest_principal_strain
+
+    rng = np.random.default_rng(3)
+    points = rng.normal(size=(40, 3))
+    tets = np.array([rng.choice(40, 4, replace=False) for _ in range(25)])
+    grad = np.array([[0.01, 0.03, -0.02], [0.0, -0.05, 0.01], [0.04, 0.0, 0.02]])
+    got = smallest_principal_strain(points, tets, points @ grad.T + 0.7)
+    want = np.linalg.eigvalsh(0.5 * (grad + grad.T))[0]
+    assert np.allclose(got, want, rtol=0, atol=1e-12)
+
+
+def test_the_forecast_sees_the_rim_of_the_screening_mesh(tmp_path):
+    """The tetrahedra at the rim have a vertex on the chamber's ellipse at z = H4 and ring it in plan."""
+    from cupflow.fidelities.hyperelastic.fold import rim_tetrahedra
+    from cupflow.mesh import build_mesh
+    from cupflow.model.design import Substrate
+    from cupflow.model.fidelity import SCREENING
+
+    info = build_mesh(DESIGN, Substrate(), SCREENING, tmp_path / "mesh.msh")
+    points, tets, _, _, _ = edges.read_msh(info.path)
+    at = rim_tetrahedra(DESIGN, points, tets)
+    assert 0 < at.sum() < len(tets) / 4
+    dims = geometry.dimensions(DESIGN)
+    on_rim = np.unique(tets[at])
+    radius = np.hypot(points[on_rim, 0] / dims.a, points[on_rim, 1] / dims.b)
+    near = (np.abs(radius - 1) < 1e-6) & (np.abs(points[on_rim, 2] - DESIGN.H4) < 1e-6)
+    angles = np.arctan2(points[on_rim[near], 1] / dims.b, points[on_rim[near], 0] / dims.a)
+    assert np.ptp(angles) > 0.9 * np.pi / 2  # the quarter ring, from one symmetry plane to the other
 
 
 @pytest.mark.parametrize("code", ["limit_point", "solver_error"])
@@ -406,21 +476,32 @@ def test_rim_fallback_that_fails_too_keeps_both_reasons(fake_runs):
 
 
 @pytest.mark.slow
-def test_design1_rim_folds_and_the_fallback_reaches_16_kpa(tmp_path):
+@pytest.mark.parametrize("forecast", [True, False], ids=["forecast", "found-by-the-first-mesh"])
+def test_design1_rim_folds_and_the_fallback_reaches_16_kpa(tmp_path, monkeypatch, forecast):
     """design1 at the production default (0.065 mm across the edges, the 0.25 mm rim fallback):
-    its sharp rim folds before 16 kPa (an element inverts or Newton diverges near 14.4 kPa),
-    the fallback's 0.25 mm rim reaches it; 2 and 9 kPa stay the first mesh's.  About 8-10
-    minutes.  (The fold depends on the load path: with loads 9 and 16 alone the 0.1 mm mesh
-    passed 14.8 kPa.)"""
+    its sharp rim folds before 16 kPa.  The screening forecasts the fold and every load is
+    solved on the 0.25 mm rim at once (about 4 minutes).  With the forecast turned off, the
+    first mesh finds the fold (an element inverts or Newton diverges near 14 kPa), the fallback's
+    0.25 mm rim reaches 16 kPa and 2 and 9 kPa stay the first mesh's (about 8-10 minutes).  Both
+    paths solve 16 kPa on the same coarser rim.  (The fold depends on the load path: with
+    loads 9 and 16 alone the 0.1 mm mesh passed 14.8 kPa.)"""
+    from cupflow.fidelities.hyperelastic import fold
+
+    if not forecast:
+        monkeypatch.setattr(fold, "FOLD_RIM_STRAIN", -math.inf)
     fid = Fidelity(name="hyperelastic")
     assert fid.rim_fallback == 0.25
     report = solve(PRESETS["design1"], [2.0, 9.0, 16.0], fidelity=fid, workdir=tmp_path)
     r2, r9, r16 = report.results
     assert all(r.ok for r in report.results), [r.reason for r in report.results]
-    assert "rim_fallback" not in r2.extras and "rim_fallback" not in r9.extras
     facts = r16.extras["rim_fallback"]
     assert facts["rim_size_mm"] == 0.25
-    assert facts["first_reason"].startswith(("an element inverted", "Newton diverged")), facts["first_reason"]
-    assert facts["unknowns"] < report.mesh["unknowns"]  # the coarser rim has fewer elements
+    if forecast:
+        assert all("rim_fallback" in r.extras for r in report.results)
+        assert facts["forecast"]["rim_strain"] <= fold.FOLD_RIM_STRAIN
+    else:
+        assert "rim_fallback" not in r2.extras and "rim_fallback" not in r9.extras
+        assert facts["first_reason"].startswith(("an element inverted", "Newton diverged")), facts["first_reason"]
+        assert facts["unknowns"] < report.mesh["unknowns"]  # the coarser rim has fewer elements
     # suction grows faster than the load as the wall bends (design1 bends away from the substrate)
     assert 0 < r2.F_N and r9.F_N / r2.F_N > 9 / 2 and r16.F_N / r9.F_N > 16 / 9

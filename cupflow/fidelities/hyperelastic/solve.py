@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from cupflow.errors import MeshError, SolveError
+from cupflow.fidelities.hyperelastic import fold
 from cupflow.fidelities.hyperelastic.context import positive, render_hyperelastic
 from cupflow.fidelities.hyperelastic.options import SOLVER_COUNTS, ContactOptions, NewtonOptions, PullPath
 from cupflow.fidelities.hyperelastic.parse import RunRecord, load_results, parse_result
@@ -245,21 +246,72 @@ def run(
     loads: list[float],
     fidelity: Fidelity,
     wd: Path,
-    info: MeshInfo,
     *,
     keep: str | os.PathLike[str] | None,
     templates: str | os.PathLike[str] | None,
     timeout: float | None,
     t0: float,
 ) -> SolveReport:
-    """The hyperelastic fidelity on the design's mesh in ``wd``; the loads a folding rim stops
-    are solved again on a coarser rim when ``fidelity.rim_fallback`` says so."""
+    """The hyperelastic fidelity on the design's mesh, built in ``wd``.
+
+    With ``fidelity.rim_fallback``, a design whose rim the screening forecasts to fold
+    (:mod:`~cupflow.fidelities.hyperelastic.fold`) is solved on the coarser rim at once; any other
+    is solved on its own mesh, and the loads a folding rim stops are solved again on the coarser rim.
+    """
     if fidelity.rim_fallback is None:
+        info = build_mesh(design, substrate, fidelity, wd / render.MESH_FILE)
         return _run_mesh(design, substrate, loads, fidelity, wd, info, keep, templates, timeout, t0)
+    ahead: fold.Forecast | None
+    try:
+        ahead = fold.forecast(design, substrate, max(loads), wd, templates=templates, timeout=timeout)
+    except (MeshError, SolveError):
+        ahead = None  # no forecast: the first mesh finds out
+    if ahead is not None and ahead.folds:
+        return _forecast_fold(design, substrate, loads, fidelity, wd, keep, templates, timeout, ahead, t0)
+    info = build_mesh(design, substrate, fidelity, wd / render.MESH_FILE)
     # with a coarser rim to go to, a walk cut below FOLD_DP_KPA gives up at once
     first = replace(NewtonOptions(), dp_min=FOLD_DP_KPA)
     report = _run_mesh(design, substrate, loads, fidelity, wd, info, keep, templates, timeout, t0, first)
+    if ahead is not None:
+        report.timings["forecast_s"] = ahead.seconds
     return _rim_fallback(design, substrate, fidelity, wd, keep, templates, timeout, report, t0)
+
+
+def _forecast_fold(
+    design: Design,
+    substrate: Substrate,
+    loads: list[float],
+    fidelity: Fidelity,
+    wd: Path,
+    keep: str | os.PathLike[str] | None,
+    templates: str | os.PathLike[str] | None,
+    timeout: float | None,
+    ahead: fold.Forecast,
+    t0: float,
+) -> SolveReport:
+    """Every load of a design whose rim is forecast to fold, on the coarser rim; each ok load
+    says so in ``extras["rim_fallback"]``, with the forecast as its first reason."""
+    rim = float(fidelity.rim_fallback or 0.0)
+    fid, sub, keep_sub, info = _coarser_rim(design, substrate, fidelity, wd, keep)
+    walk = replace(NewtonOptions(), dp_max=FORECAST_DP_MAX)
+    report = _run_mesh(design, substrate, loads, fid, sub, info, keep_sub, templates, timeout, t0, walk)
+    facts = {
+        "rim_size_mm": rim,
+        "first_reason": ahead.reason(),
+        "forecast": ahead.to_dict(),
+        "unknowns": report.mesh.get("unknowns"),
+        "tetrahedra": report.mesh.get("tetrahedra"),
+        "mesh_s": report.timings.get("mesh_s"),
+        "freefem_s": report.timings.get("freefem_s"),
+    }
+    for r in report.results:
+        if r.ok:
+            r.extras["rim_fallback"] = facts
+        else:
+            r.reason += f" (the rim at {rim:g} mm: {ahead.reason()})"
+    report.timings["forecast_s"] = ahead.seconds
+    report.timings["total_s"] = time.perf_counter() - t0
+    return report
 
 
 def _run_mesh(
@@ -322,6 +374,13 @@ FOLD_CODES = frozenset({"inversion", "diverged", "maxit", "step_budget"})
 #: 747.7 s at 0.5 kPa (five cuts past 13.375 kPa), 542.0 s at 2 kPa (two cuts, 12.5 kPa), the same
 #: F(16) = 0.7460 N; design3, which does not fold and never cuts, 135.9 s.
 FOLD_DP_KPA = 2.0
+
+
+#: The largest load step (kPa) of a fold forecast's walk on the coarser rim: a 7 kPa step from 9
+#: kPa inverts an element there and is cut, and the cut step costs more than a step cap.  design1
+#: alone, `benchmarks/solve_one.py`: 277.6 s uncapped (0 -> 2 -> 9, 9 -> 16 cut to 12.5 -> 16),
+#: 221.6 s at 5 kPa (0 -> 2 -> 7 -> 9 -> 14 -> 16, every step in 4 iterations), the same F.
+FORECAST_DP_MAX = 5.0
 
 
 #: The folder of the rim fallback's mesh and run, inside the design's work folder (and ``keep``).
