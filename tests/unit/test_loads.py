@@ -39,9 +39,9 @@ def test_loads_out_of_range_are_refused(loads, words):
 
 @pytest.fixture
 def no_mesh(monkeypatch):
-    """Stand in for the mesher: a call is a load that got through."""
+    """Stand in for the fidelities, which mesh the design: a call is a load that got through."""
     calls = []
-    monkeypatch.setattr("cupflow.solve.build_mesh", lambda *a, **kw: calls.append(a) or pytest.fail("meshed"))
+    monkeypatch.setattr("cupflow.fidelities.runner", lambda *a, **kw: calls.append(a) or pytest.fail("meshed"))
     return calls
 
 

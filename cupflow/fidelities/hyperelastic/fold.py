@@ -29,11 +29,14 @@ from cupflow.model.design import Design, Substrate
 from cupflow.model.fidelity import SCREENING
 
 #: The rim's mean smallest principal strain (screening estimate, at the largest load) at or
-#: below which the rim is taken to fold.  It separates the twelve designs of the H1-4-1-1 family
-#: in the reference study from the rest (docs/performance.md, "The fold forecast").
+#: below which the rim is taken to fold.  At 16 kPa it separates the twelve designs of the
+#: H1-4-1-1 family in workflows/paper.toml (-0.094 to -0.088) from the other 996 (-0.084 and
+#: above); the folds seen at production are all of that family (docs/performance.md, "The fold
+#: forecast").  The value belongs to SCREENING's mesh: a change to SCREENING needs it measured
+#: again (benchmarks/fold_forecast.py).
 FOLD_RIM_STRAIN = -0.086
 
-#: The forecast's folder inside the design's work folder (and ``keep``).
+#: The forecast's folder inside the design's work folder.
 FORECAST_DIR = "fold_forecast"
 
 #: A vertex is on the rim when it is this close (mm) to the rim's ellipse at z = H4: the mesh puts
