@@ -295,15 +295,7 @@ def _forecast_fold(
     fid, sub, keep_sub, info = _coarser_rim(design, substrate, fidelity, wd, keep)
     walk = replace(NewtonOptions(), dp_max=FORECAST_DP_MAX)
     report = _run_mesh(design, substrate, loads, fid, sub, info, keep_sub, templates, timeout, t0, walk)
-    facts = {
-        "rim_size_mm": rim,
-        "first_reason": ahead.reason(),
-        "forecast": ahead.to_dict(),
-        "unknowns": report.mesh.get("unknowns"),
-        "tetrahedra": report.mesh.get("tetrahedra"),
-        "mesh_s": report.timings.get("mesh_s"),
-        "freefem_s": report.timings.get("freefem_s"),
-    }
+    facts = _fallback_facts(rim, ahead.reason(), report, forecast=ahead.to_dict())
     for r in report.results:
         if r.ok:
             r.extras["rim_fallback"] = facts
@@ -387,6 +379,20 @@ FORECAST_DP_MAX = 5.0
 FALLBACK_DIR = "rim_fallback"
 
 
+def _fallback_facts(rim: float, first_reason: str, run: SolveReport, **more: Any) -> dict[str, Any]:
+    """What a load solved on the coarser rim keeps of it in ``extras["rim_fallback"]``: the rim,
+    why it went there, ``more``, and the mesh and times of ``run``, the coarser rim's run."""
+    return {
+        "rim_size_mm": rim,
+        "first_reason": first_reason,
+        **more,
+        "unknowns": run.mesh.get("unknowns"),
+        "tetrahedra": run.mesh.get("tetrahedra"),
+        "mesh_s": run.timings.get("mesh_s"),
+        "freefem_s": run.timings.get("freefem_s"),
+    }
+
+
 def _coarser_rim(
     design: Design, substrate: Substrate, fidelity: Fidelity, wd: Path, keep: str | os.PathLike[str] | None
 ) -> tuple[Fidelity, Path, Path | None, MeshInfo]:
@@ -431,14 +437,7 @@ def _rim_fallback(
         report.timings["total_s"] = time.perf_counter() - t0
         return report
     by_p = {round(r.p_in_kPa, 9): r for r in second.results}
-    facts = {
-        "rim_size_mm": rim,
-        "first_reason": first.reason,
-        "unknowns": second.mesh.get("unknowns"),
-        "tetrahedra": second.mesh.get("tetrahedra"),
-        "mesh_s": second.timings.get("mesh_s"),
-        "freefem_s": second.timings.get("freefem_s"),
-    }
+    facts = _fallback_facts(rim, first.reason, second)
     merged = []
     for r in report.results:
         again = by_p.get(round(r.p_in_kPa, 9)) if not r.ok else None
