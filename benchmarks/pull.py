@@ -2,6 +2,7 @@
 
     PYTHONPATH=. python benchmarks/pull.py [--mesh-size 2] [--load 16] [--presets design1,design2,design3]
         [--pulls normal,shear] [--mu 0.5] [--substrate rigid|soft] [--nonsymmetric]
+        [--krylov-side left|right]
 
 For each preset: the attachment F with the base bonded (today's model) and with the base in
 unilateral contact (the pull's actuation, the lip sticking), their difference, the share of the
@@ -21,7 +22,7 @@ import tempfile
 import time
 
 from cupflow import PRESETS
-from cupflow.fidelities.hyperelastic.options import ContactOptions, NewtonOptions
+from cupflow.fidelities.hyperelastic.options import KRYLOV_SIDES, ContactOptions, NewtonOptions
 from cupflow.fidelities.hyperelastic.solve import solve_hyperelastic_mesh
 from cupflow.mesh import build_mesh
 from cupflow.model.design import Substrate
@@ -38,10 +39,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mu", type=float, default=0.5)
     ap.add_argument("--substrate", choices=("rigid", "soft"), default="rigid")
     ap.add_argument("--nonsymmetric", action="store_true", help="the pulls' tangents stored whole")
+    ap.add_argument(
+        "--krylov-side",
+        choices=KRYLOV_SIDES,
+        default=NewtonOptions.krylov_side,
+        help="the residual GMRES's tolerance bounds",
+    )
     args = ap.parse_args(argv)
     fid = resolve_fidelity("hyperelastic", mesh_size=args.mesh_size, substrate=args.substrate)
     sub = Substrate(kind=args.substrate)
-    newton = NewtonOptions(symmetric=False) if args.nonsymmetric else NewtonOptions()
+    newton = NewtonOptions(symmetric=False if args.nonsymmetric else None, krylov_side=args.krylov_side)
     bonded_s: dict[str, float] = {}
     print(f"uniform {args.mesh_size:g} mm, {args.load:g} kPa, {args.substrate} substrate")
     print(

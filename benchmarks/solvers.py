@@ -4,7 +4,7 @@ factorisations, peak memory, F.
     PYTHONPATH=. python benchmarks/solvers.py [--preset design1] [--fidelity hyperelastic]
         [--sizes 2:1:0.5] [--edge-mesh iso|aniso] [--solvers mumps,mumps-keep,mumps-ooc]
         [--assemblies compiled,interpreted] [--storages plugin,freefem]
-        [--krylov 30] [--krylov-refactor 12,25]
+        [--krylov 30] [--krylov-refactor 12,25] [--krylov-side left,right]
 
 The mesh is built once and every solver solves it, so the rows differ only
 in the solver (and the assembly: ``compiled`` is cupflow's plugin
@@ -25,7 +25,13 @@ import time
 from pathlib import Path
 
 from cupflow import PRESETS
-from cupflow.fidelities.hyperelastic.options import ASSEMBLIES, KRYLOV_FORCINGS, TANGENT_STORAGES, NewtonOptions
+from cupflow.fidelities.hyperelastic.options import (
+    ASSEMBLIES,
+    KRYLOV_FORCINGS,
+    KRYLOV_SIDES,
+    TANGENT_STORAGES,
+    NewtonOptions,
+)
 from cupflow.fidelities.hyperelastic.solve import solve_hyperelastic_mesh
 from cupflow.fidelities.linear import solve_mesh
 from cupflow.mesh.cup import build_cup_mesh
@@ -59,7 +65,16 @@ def main(argv: list[str] | None = None) -> int:
         default=NewtonOptions.krylov_forcing,
         help=f"GMRES tolerances per Newton iteration, comma-separated ({', '.join(KRYLOV_FORCINGS)})",
     )
+    ap.add_argument(
+        "--krylov-side",
+        default=NewtonOptions.krylov_side,
+        help=f"the residual GMRES's tolerance bounds, comma-separated ({', '.join(KRYLOV_SIDES)})",
+    )
     args = ap.parse_args(argv)
+    sides = args.krylov_side.split(",")
+    for sd in sides:
+        if sd not in KRYLOV_SIDES:
+            ap.error(f"side {sd!r} is unknown; pick from {', '.join(KRYLOV_SIDES)}")
     krylovs = [int(v) for v in args.krylov.split(",")]
     refactors = [int(v) for v in args.krylov_refactor.split(",")]
     forcings = args.krylov_forcing.split(",")
@@ -79,12 +94,13 @@ def main(argv: list[str] | None = None) -> int:
         if st not in TANGENT_STORAGES:
             ap.error(f"tangent storage {st!r} is unknown; pick from {', '.join(TANGENT_STORAGES)}")
     variants = [
-        (a, st, k, f, rf)
+        (a, st, k, f, rf, sd)
         for a in assemblies
         for st in (storages if a == "compiled" else storages[:1])
         for k in krylovs
         for f in (forcings if k else forcings[:1])
         for rf in (refactors if k else refactors[:1])
+        for sd in (sides if k else sides[:1])
     ]
     if args.fidelity == "linear":
         variants = variants[:1]
@@ -99,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{info.tetrahedra} tetrahedra, meshed in {info.seconds:.1f} s"
         )
         ref: list[float] | None = None
-        for s, (asm, st, kry, forcing, refactor) in ((s, v) for s in solvers for v in variants):
+        for s, (asm, st, kry, forcing, refactor, side) in ((s, v) for s in solvers for v in variants):
             fid = Fidelity(
                 name=args.fidelity, mesh_size=h, channel_size=hc, edge_size=he, edge_mesh=args.edge_mesh, solver=s
             )
@@ -110,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
                     loads,
                     design.V0,
                     design.A,
-                    workdir=Path(tmp) / f"{s}-{asm}-{st}-{kry}-{forcing}-{refactor}",
+                    workdir=Path(tmp) / f"{s}-{asm}-{st}-{kry}-{forcing}-{refactor}-{side}",
                     fidelity=fid,
                     options=NewtonOptions(
                         assembly=asm,
@@ -119,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
                         krylov_refactor=refactor,
                         krylov_eta=args.krylov_eta,
                         krylov_forcing=forcing,
+                        krylov_side=side,
                     ),
                 )
             else:
@@ -137,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
             label = s if args.fidelity == "linear" else f"{s} {asm}" + (f" {st}" if asm == "compiled" else "")
             if kry:
                 label += f" krylov {kry} {forcing}" + (f" refactor {refactor}" if len(refactors) > 1 else "")
+                label += f" {side}" if len(sides) > 1 else ""
 
             asm_s = f"assembly {t['assembly_s'] + t.get('qfields_s', 0.0):6.1f} s  " if "assembly_s" in t else ""
             print(

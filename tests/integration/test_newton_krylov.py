@@ -141,6 +141,22 @@ def test_eisenstat_walker_forcing(solved) -> None:  # type: ignore[no-untyped-de
     assert set(_etas(_log(fixed)).values()) == {opts.krylov_eta}
 
 
+def test_right_preconditioning_bounds_the_true_residual(solved) -> None:  # type: ignore[no-untyped-def]
+    """The default side, right: GMRES on J P^-1, so each Newton step's true linear residual
+    |b - J x| / |b|, which the run computes apart from GMRES with one product by the tangent,
+    is within that step's tolerance.  Left preconditioning bounds |P^-1 r| instead; both reach
+    the same answers."""
+    assert NewtonOptions().krylov_side == "right"
+    right = solved()
+    left = solved(krylov_side="left")
+    _agree(left, right, rel=1e-7)
+    steps = [line.split() for line in _log(right).splitlines() if line.startswith("krylov ")]
+    assert steps
+    for f in steps:
+        eta, true_rel = float(f[5]), float(f[6])
+        assert true_rel <= eta * (1 + 1e-3), f
+
+
 def test_broyden_path_stays_available(solved) -> None:  # type: ignore[no-untyped-def]
     """krylov = 0: Broyden steps on each factorisation, the same answers."""
     ref = solved()
@@ -176,6 +192,8 @@ def test_krylov_default_only_where_the_tangent_is_kept() -> None:
         NewtonOptions(krylov_eta_min=1e-2, krylov_eta_max=1e-3).check()
     with pytest.raises(RenderError, match="krylov_forcing = 'eisenstat' is unknown; pick one of fixed, ew"):
         NewtonOptions(krylov_forcing="eisenstat").check()
+    with pytest.raises(RenderError, match="krylov_side = 'both' is unknown; pick one of left, right"):
+        NewtonOptions(krylov_side="both").check()
     for bad_k in (-1, 201, 2.5, True):
         with pytest.raises(RenderError, match="Newton option krylov = "):
             NewtonOptions(krylov=bad_k).check()  # type: ignore[arg-type]

@@ -52,7 +52,7 @@ class NewtonOptions:
     # and solves each step by GMRES preconditioned by the last factorisation, with at most this
     # many iterations (then the tangent is factorised and GMRES rerun); a step that took more
     # than krylov_refactor iterations factorises at the next one.  GMRES stops when the
-    # preconditioned residual is krylov_eta times its start.  0: Broyden on each factorisation
+    # residual (krylov_side) is krylov_eta times its start.  0: Broyden on each factorisation
     # (the options broyden, broyden_contract, easy_tangents).  None: DEFAULT_KRYLOV where the
     # tangent is kept in the plugin, 0 elsewhere.
     krylov: int | None = None
@@ -70,6 +70,11 @@ class NewtonOptions:
     krylov_forcing: str = "ew"
     krylov_eta_max: float = 1e-2
     krylov_eta_min: float = 1e-6
+    # which residual GMRES's tolerance bounds: "right" (the default), the true one |r|, GMRES on
+    # J P^-1 (the residual Eisenstat and Walker's forcing is written for); "left", the
+    # preconditioned one |P^-1 r|.  Right took 14-18 % fewer preconditioner solves on the three
+    # presets, the same F to 1e-8 (docs/performance.md, "Newton-Krylov")
+    krylov_side: str = "right"
 
     def check(self) -> None:
         for name in (
@@ -111,6 +116,10 @@ class NewtonOptions:
             raise RenderError(
                 f"Newton option krylov_forcing = {self.krylov_forcing!r} is unknown; "
                 f"pick one of {', '.join(KRYLOV_FORCINGS)}."
+            )
+        if self.krylov_side not in KRYLOV_SIDES:
+            raise RenderError(
+                f"Newton option krylov_side = {self.krylov_side!r} is unknown; pick one of {', '.join(KRYLOV_SIDES)}."
             )
         if self.dp_min > self.dp_init or self.dp_init > self.dp_max:
             raise RenderError("Newton options need dp_min <= dp_init <= dp_max.")
@@ -154,6 +163,10 @@ SOLVER_COUNTS = (
 
 #: GMRES tolerances per Newton iteration (NewtonOptions.krylov_forcing)
 KRYLOV_FORCINGS = ("fixed", "ew")
+
+
+#: The residual GMRES's tolerance bounds (NewtonOptions.krylov_side)
+KRYLOV_SIDES = ("left", "right")
 
 
 TANGENT_STORAGES = ("plugin", "freefem")
