@@ -5,6 +5,7 @@ factorisations, peak memory, F.
         [--sizes 2:1:0.5] [--edge-mesh iso|aniso] [--solvers mumps,mumps-keep,mumps-ooc]
         [--assemblies compiled,interpreted] [--storages plugin,freefem]
         [--krylov 30] [--krylov-refactor 12,25] [--krylov-side left,right]
+        [--krylov-eta-max 1e-2]
 
 The mesh is built once and every solver solves it, so the rows differ only
 in the solver (and the assembly: ``compiled`` is cupflow's plugin
@@ -60,6 +61,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--edge-mesh", default="iso", choices=["iso", "aniso"], help="the edge refinement of the mesh")
     ap.add_argument("--krylov-eta", type=float, default=NewtonOptions.krylov_eta)
+    ap.add_argument(
+        "--krylov-eta-max",
+        type=float,
+        default=NewtonOptions.krylov_eta_max,
+        help="GMRES's tolerance at a load step's first iteration (the forcing's ceiling)",
+    )
     ap.add_argument(
         "--krylov-forcing",
         default=NewtonOptions.krylov_forcing,
@@ -136,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
                         krylov_eta=args.krylov_eta,
                         krylov_forcing=forcing,
                         krylov_side=side,
+                        krylov_eta_max=args.krylov_eta_max,
                     ),
                 )
             else:
