@@ -78,28 +78,13 @@ def main(argv: list[str] | None = None) -> int:
         help=f"the residual GMRES's tolerance bounds, comma-separated ({', '.join(KRYLOV_SIDES)})",
     )
     args = ap.parse_args(argv)
-    sides = args.krylov_side.split(",")
-    for sd in sides:
-        if sd not in KRYLOV_SIDES:
-            ap.error(f"side {sd!r} is unknown; pick from {', '.join(KRYLOV_SIDES)}")
+    sides = _choices(ap, args.krylov_side, KRYLOV_SIDES, "side")
     krylovs = [int(v) for v in args.krylov.split(",")]
     refactors = [int(v) for v in args.krylov_refactor.split(",")]
-    forcings = args.krylov_forcing.split(",")
-    for f in forcings:
-        if f not in KRYLOV_FORCINGS:
-            ap.error(f"forcing {f!r} is unknown; pick from {', '.join(KRYLOV_FORCINGS)}")
-    solvers = args.solvers.split(",")
-    for s in solvers:
-        if s not in SOLVERS:
-            ap.error(f"solver {s!r} is unknown; pick from {', '.join(SOLVERS)}")
-    assemblies = args.assemblies.split(",")
-    for a in assemblies:
-        if a not in ASSEMBLIES:
-            ap.error(f"assembly {a!r} is unknown; pick from {', '.join(ASSEMBLIES)}")
-    storages = args.storages.split(",")
-    for st in storages:
-        if st not in TANGENT_STORAGES:
-            ap.error(f"tangent storage {st!r} is unknown; pick from {', '.join(TANGENT_STORAGES)}")
+    forcings = _choices(ap, args.krylov_forcing, KRYLOV_FORCINGS, "forcing")
+    solvers = _choices(ap, args.solvers, SOLVERS, "solver")
+    assemblies = _choices(ap, args.assemblies, ASSEMBLIES, "assembly")
+    storages = _choices(ap, args.storages, TANGENT_STORAGES, "tangent storage")
     variants = [
         (a, st, k, f, rf, sd)
         for a in assemblies
@@ -173,6 +158,15 @@ def main(argv: list[str] | None = None) -> int:
             )
     print(f"load {os.getloadavg()[0]:.2f}")
     return 0
+
+
+def _choices(ap: argparse.ArgumentParser, text: str, allowed: tuple[str, ...], what: str) -> list[str]:
+    """The comma-separated names of ``text``; an unknown one stops the script with the known ones."""
+    names = text.split(",")
+    for name in names:
+        if name not in allowed:
+            ap.error(f"{what} {name!r} is unknown; pick from {', '.join(allowed)}")
+    return names
 
 
 if __name__ == "__main__":
