@@ -20,7 +20,16 @@ from cupflow.cli.common import (
 from cupflow.fidelities.hyperelastic.options import DEFAULT_MU
 from cupflow.model.design import DEFAULT_LOADS
 from cupflow.model.ids import PULL_HELD
-from cupflow.scenarios.pull import DEFAULT_MAX_MM, DEFAULT_STEP_MM, DIRECTIONS, Pull, check_pull, plot_pull, pull
+from cupflow.scenarios.pull import (
+    DEFAULT_MAX_MM,
+    DEFAULT_STEP_MM,
+    DIRECTIONS,
+    MAX_PRESS_N,
+    Pull,
+    check_pull,
+    plot_pull,
+    pull,
+)
 
 
 @main.command(name="pull")
@@ -50,6 +59,14 @@ from cupflow.scenarios.pull import DEFAULT_MAX_MM, DEFAULT_STEP_MM, DIRECTIONS, 
     "--max-pull", type=float, default=DEFAULT_MAX_MM, show_default=True, help="Largest mount displacement in mm."
 )
 @click.option("--step", type=float, default=DEFAULT_STEP_MM, show_default=True, help="First displacement step in mm.")
+@click.option(
+    "--press",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help=f"Push the cup's top onto the substrate with this force (N, at most {MAX_PRESS_N:g}) before actuating "
+    "it, its chamber vented, and keep it on through the actuation: the surgeon's preload. 0: no press.",
+)
 @fidelity_options
 @substrate_options
 @click.option(
@@ -66,7 +83,7 @@ from cupflow.scenarios.pull import DEFAULT_MAX_MM, DEFAULT_STEP_MM, DIRECTIONS, 
 @click.option("--timeout", type=float, default=None, help="Give up on FreeFEM after this many seconds.")
 @friendly
 def pull_command(  # type: ignore[no-untyped-def]
-    preset_name, load, direction, mu, max_pull, step, as_json, plot_path, dpi, timeout, **options
+    preset_name, load, direction, mu, max_pull, step, press, as_json, plot_path, dpi, timeout, **options
 ) -> None:
     """Actuate a design to --load, then pull its mount until the cup lets go.
 
@@ -80,16 +97,23 @@ def pull_command(  # type: ignore[no-untyped-def]
     A lip that slides open as the friction takes hold of it is not attached,
     with the friction it held at and slid open at (design1 needs about 2).
 
+    A press (--press N) first pushes the cup onto the substrate, as a surgeon
+    does, and keeps pushing while the channel is inflated: the lip, pressed
+    on, can hold at a lower --mu.
+
     \b
     Example:
         cupflow pull --preset design1 --load 16 --mu 10 --direction normal --plot pull.png
+        cupflow pull --preset design1 --load 16 --press 1 --direction shear
         cupflow pull --preset design1 --direction shear --mu 10 --json
     """
     design = design_from_kwargs(preset_name, options)
     sub = substrate_from_options(options)
     # the fidelity the pull solves at (check_pull's: the pull's own mesh where the sizes are left out)
-    _, fid = check_pull(sub, load, direction, mu, fidelity_from_options(options, sub), max_pull, step)
-    result = pull(design, sub, load, direction, mu=mu, fidelity=fid, max_mm=max_pull, step_mm=step, timeout=timeout)
+    _, fid = check_pull(sub, load, direction, mu, fidelity_from_options(options, sub), max_pull, step, press)
+    result = pull(
+        design, sub, load, direction, mu=mu, fidelity=fid, max_mm=max_pull, step_mm=step, press_N=press, timeout=timeout
+    )
     label = {"design": design.label(), "fidelity": fid.name, "mesh": fid.mesh_label()}
     if as_json:
         click.echo(json.dumps({**label, **result.to_json()}, indent=2))
@@ -110,6 +134,10 @@ def _echo(label: str, fid_text: str, r: Pull) -> None:
         f"{label}, {r.direction} pull at {r.load_kPa:g} kPa on the {r.substrate} substrate, mu {r.mu:g}: {fid_text}"
     )
     a = r.attached
+    if r.reason == "press_failed":
+        left = f" (the chamber's height left: {r.pressed['height_left']:.0%})" if r.pressed else ""
+        click.echo(f"not pressed: {r.reason_text}{left}")
+        return
     if not a.ok:
         click.echo(f"actuation failed: {a.reason}")
         return
@@ -119,6 +147,12 @@ def _echo(label: str, fid_text: str, r: Pull) -> None:
         click.echo(f"not attached: {why}{where} (actuated with the lip sticking: dP {a.dP_kPa:.3g} kPa)")
         return
     click.echo(f"attached: F {a.F_N:.5g} N, dP {a.dP_kPa:.5g} kPa (base in contact)")
+    if r.pressed:
+        click.echo(
+            f"pressed onto the substrate with {r.pressed['force_N']:.4g} N before the actuation, the chamber vented "
+            f"(the top settled {-r.pressed['top_settlement_mm']:.3g} mm, the chamber's height left "
+            f"{r.pressed['height_left']:.0%}), and through it; the held mount then takes the push over"
+        )
     click.echo(f"{'mm':>8} {'force N':>10} {'dP kPa':>10} {'contact mm^2':>13} {'slipping mm^2':>14} {'slid mm':>9}")
     for p in r.curve:
         click.echo(

@@ -40,6 +40,11 @@ DIRECTIONS: dict[str, tuple[float, float, float]] = {"normal": (0.0, 0.0, 1.0), 
 DEFAULT_MAX_MM = 5.0
 DEFAULT_STEP_MM = 0.01
 
+#: The largest press (N) before the actuation: several times the attachment forces of the
+#: reference study's designs (at most about 1 N); a surgeon's push on a port-mounted tool is of
+#: that order, and far more would crush the cup's lip rather than preload it.
+MAX_PRESS_N = 5.0
+
 #: How a pull can end, in words (the script's codes; a Newton failure's codes are
 #: cupflow.fidelities.hyperelastic.parse.REASONS).
 ENDINGS = {
@@ -53,6 +58,7 @@ ENDINGS = {
     "not_actuated": "the actuation did not reach the load",
     "not_attached": "the cup is not attached when actuated: its seal is open (the chamber shrinks and lifts the lip, "
     "or the lip slides open as the friction takes hold)",
+    "press_failed": "the press onto the substrate before the actuation could not be put on",
     "friction_hold": "the friction could not take hold of the actuated lip: as its coefficient came down to mu, "
     "Newton or the contact states stopped converging (docs/model.md, 'Contact, seal and pull-off')",
 }
@@ -107,6 +113,11 @@ class Pull:
     # it held at mu, or did not get that far).  A cup not attached at mu needs between the two.
     mu_held: float | None = None
     mu_slid_open: float | None = None
+    # the press before the actuation (N; 0, none) and the state it left, the chamber vented: the
+    # top's mean settlement (mm, along z), the base's normal resultant (N), the touching area
+    # and the chamber's volume the gas is sealed in
+    press_N: float = 0.0
+    pressed: dict[str, float] | None = None
 
     @property
     def detached(self) -> bool:
@@ -155,6 +166,8 @@ class Pull:
             "where_mm": list(self.where) if self.where else None,
             "mu_held": self.mu_held,
             "mu_slid_open": self.mu_slid_open,
+            "press_N": self.press_N,
+            "pressed": self.pressed,
             "curve": [asdict(p) for p in self.curve],
             "timings": self.timings,
         }
@@ -174,6 +187,7 @@ def check_pull(
     fidelity: Fidelity | None = None,
     max_mm: float = DEFAULT_MAX_MM,
     step_mm: float = DEFAULT_STEP_MM,
+    press_N: float = 0.0,
 ) -> tuple[float, Fidelity]:
     """Refuse what :func:`pull` cannot take, before anything is meshed (each message names the
     value and what is allowed); return the load as checked and the fidelity for the substrate."""
@@ -186,6 +200,10 @@ def check_pull(
         render.num(v)
         if not v > 0:
             raise DesignError(f"{name} = {v!r} mm must be positive.")
+    if isinstance(press_N, bool) or not (
+        isinstance(press_N, (int, float)) and math.isfinite(press_N) and 0.0 <= press_N <= MAX_PRESS_N
+    ):
+        raise DesignError(f"--press {press_N!r} N must be a force from 0 (no press) to {MAX_PRESS_N:g} N.")
     if step_mm > max_mm:
         raise DesignError(f"--step {step_mm!r} mm must not exceed --max-pull {max_mm!r} mm.")
     if not (isinstance(mu, (int, float)) and math.isfinite(mu) and 0.0 <= mu <= 10.0):
@@ -204,6 +222,7 @@ def pull(
     fidelity: Fidelity | None = None,
     max_mm: float = DEFAULT_MAX_MM,
     step_mm: float = DEFAULT_STEP_MM,
+    press_N: float = 0.0,
     workdir: str | os.PathLike[str] | None = None,
     keep: str | os.PathLike[str] | None = None,
     templates: str | os.PathLike[str] | None = None,
@@ -211,8 +230,9 @@ def pull(
     newton: NewtonOptions = NewtonOptions(),
 ) -> Pull:
     """Actuate ``design`` to ``load`` (kPa) and pull its mount along ``direction`` until it
-    detaches or has moved ``max_mm``; ``newton``: the Newton options of both (run_pull)."""
-    p, fidelity = check_pull(substrate, load, direction, mu, fidelity, max_mm, step_mm)
+    detaches or has moved ``max_mm``, the top pressed onto the substrate by ``press_N``
+    newtons from before the actuation (a preload); ``newton``: the Newton options of both (run_pull)."""
+    p, fidelity = check_pull(substrate, load, direction, mu, fidelity, max_mm, step_mm, press_N)
     vec = DIRECTIONS[direction]
     contact = ContactOptions(mu=float(mu))
     path = PullPath(
@@ -221,6 +241,7 @@ def pull(
         step_mm=float(step_mm),
         step_max_mm=max(float(step_mm), 0.5),
         tol_mm=min(0.01, float(step_mm) / 4),
+        press_N=float(press_N),
     )
     t0 = time.perf_counter()
     with Workdir(workdir) as wd:
@@ -240,10 +261,12 @@ def pull(
             t0=t0,
             options=newton,
         )
-    return _from_record(report, direction, p, float(mu), substrate)
+    return _from_record(report, direction, p, float(mu), substrate, float(press_N))
 
 
-def _from_record(report: Any, direction: str, load: float, mu: float, substrate: Substrate) -> Pull:
+def _from_record(
+    report: Any, direction: str, load: float, mu: float, substrate: Substrate, press_N: float = 0.0
+) -> Pull:
     rec = report.record
     attached = report.results[0]
     curve = []
@@ -265,7 +288,7 @@ def _from_record(report: Any, direction: str, load: float, mu: float, substrate:
         )
     end = rec.pull_end
     reason = str(end.get("reason", "not_actuated"))
-    if not attached.ok:
+    if not attached.ok and reason != "press_failed":
         reason = "not_actuated"
     detail = ""
     held = _positive(end.get("held_mu"))
@@ -277,6 +300,11 @@ def _from_record(report: Any, direction: str, load: float, mu: float, substrate:
         detail = f"stopped at mu {end['release_mu']:g}: {REASONS.get(code, code)}"
         if held is not None:
             detail += f"; the lip held at mu {held:.3g}"
+    if reason == "press_failed":
+        from cupflow.fidelities.hyperelastic.parse import REASONS
+
+        code = str(end.get("press_code", ""))
+        detail = REASONS.get(code, code)
     if reason == "not_attached" and slid_open is not None:
         detail = f"the lip slid open as the friction took hold, at mu {slid_open:.3g}"
         if held is not None:
@@ -303,7 +331,25 @@ def _from_record(report: Any, direction: str, load: float, mu: float, substrate:
         # or friction_hold), after an actuation that reached the load
         mu_held=held,
         mu_slid_open=slid_open,
+        press_N=press_N,
+        pressed=_pressed(rec.pull_pressed),
     )
+
+
+def _pressed(d: dict[str, Any]) -> dict[str, float] | None:
+    """The state the press left before the actuation (the script's ``pull_pressed`` line); None without one."""
+    if not d:
+        return None
+    return {
+        "force_N": float(d["force"]) / 1000.0,
+        "top_settlement_mm": float(d["top_u3"]),
+        "normal_N": float(d["normal"]) / 1000.0,
+        "contact_area_mm2": float(d["area"]),
+        "chamber_mm3": float(d["chamber"]),
+        # the chamber's height left under the press: the ceiling's lowest point above the floor,
+        # over the ceiling's height
+        "height_left": float(d["height_left"]),
+    }
 
 
 def _positive(v: object) -> float | None:

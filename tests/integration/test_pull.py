@@ -68,6 +68,30 @@ def test_a_lip_that_slides_open_as_the_friction_takes_hold_is_not_attached(tmp_p
     assert f"{lost:.3g}" in doc["reason_text"] and f"{held:.3g}" in doc["reason_text"]
 
 
+def test_a_press_before_the_actuation_is_carried_by_the_plane_then_by_the_mount(tmp_path):
+    """The surgeon's preload: the study's best design (R2.5_W1.3_H1-3-2-1) pushed onto the rigid
+    plane with 0.5 N, the chamber vented, then actuated with the push on and pulled off at mu
+    0.5.  In the pressed state the plane carries the push (its contact resultant is the load
+    applied: the gas is at atmospheric pressure), the top settles and the chamber stays open;
+    the held mount then takes the push over, so the walk starts from pushing and climbs through
+    zero to the detachment, every state sealed."""
+    design = ["--R", "2.5", "--W", "1.3", "--H1", "1", "--H2", "3", "--H3", "2", "--H4", "1"]
+    args = ["pull", *design, "--mesh-size", "3", "--load", "9", "--mu", "0.5", "--press", "0.5", "--json"]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    pressed = doc["pressed"]
+    assert doc["press_N"] == 0.5 and pressed["force_N"] == pytest.approx(0.5, rel=1e-9)
+    assert pressed["normal_N"] == pytest.approx(0.5, rel=1e-6)
+    assert pressed["top_settlement_mm"] < 0 and 0.1 < pressed["height_left"] < 1 and pressed["contact_area_mm2"] > 0
+    assert doc["attached"]["status"] == "ok" and doc["attached"]["dP_kPa"] < 0
+    curve = doc["curve"]
+    assert doc["reason"] in {"seal_open", "sliding"} and doc["detached"] and all(row["sealed"] for row in curve)
+    assert curve[0]["displacement_mm"] == 0.0 and curve[0]["force_N"] < 0
+    assert doc["max_force_N"] == max(row["force_N"] for row in curve) > 0
+    assert doc["detached_at_mm"] > curve[-1]["displacement_mm"]
+
+
 # the pull's production setting (uniform 2 mm, docs/performance.md "Pull-off"): design1 at 16 kPa,
 # as `make pulls` runs it; the soft shear pull (about 18 minutes) runs with `make pulls` only
 @pytest.mark.slow

@@ -12,13 +12,16 @@ from cupflow.model.result import LoadResult
 from cupflow.scenarios.pull import _from_record
 
 
-def _report(end: dict[str, object]) -> SimpleNamespace:
+def _report(end: dict[str, object], pressed: dict[str, object] | None = None, ok: bool = True) -> SimpleNamespace:
     attached = LoadResult(p_in_kPa=9.0, status="ok", dV_mm3=0.5, dP_kPa=-0.6, F_N=0.3)
-    return SimpleNamespace(record=SimpleNamespace(pull=[], pull_end=end), results=[attached], timings={}, mesh={})
+    if not ok:
+        attached = LoadResult(p_in_kPa=9.0, status="failed", reason="press_failed")
+    record = SimpleNamespace(pull=[], pull_end=end, pull_pressed=pressed or {})
+    return SimpleNamespace(record=record, results=[attached], timings={}, mesh={})
 
 
-def _pull(end: dict[str, object]):
-    return _from_record(_report(end), "normal", 9.0, 0.5, Substrate(kind="rigid"))
+def _pull(end: dict[str, object], pressed: dict[str, object] | None = None, ok: bool = True):
+    return _from_record(_report(end, pressed, ok), "normal", 9.0, 0.5, Substrate(kind="rigid"), 1.0 if pressed else 0.0)
 
 
 def test_a_lip_that_slid_open_names_the_friction_it_needs():
@@ -51,3 +54,16 @@ def test_a_release_that_found_no_state_names_the_friction_it_held_at():
 def test_other_endings_carry_no_friction_bracket(end):
     p = _pull(end)
     assert p.mu_held is None and p.mu_slid_open is None and p.detail == ""
+
+
+def test_a_press_that_closes_the_chamber_is_named_and_never_actuated():
+    """The press before the actuation pushed the chamber's ceiling onto the substrate: the
+    answer says so, with the height left, and has no curve."""
+    end = {"reason": "press_failed", "press_code": "chamber_closed", "broken_s": -1.0}
+    pressed = {"force": 1000.0, "top_u3": -0.6, "normal": 1000.0, "area": 186.0, "chamber": 60.0, "height_left": 0.08}
+    p = _pull(end, pressed, ok=False)
+    assert p.reason == "press_failed" and not p.detached and p.curve == [] and p.max_force_N is None
+    assert "ceiling" in p.reason_text and "press less" in p.reason_text
+    assert p.pressed == {"force_N": 1.0, "top_settlement_mm": -0.6, "normal_N": 1.0, "contact_area_mm2": 186.0,
+                         "chamber_mm3": 60.0, "height_left": 0.08}  # fmt: skip
+    assert p.to_json()["press_N"] == 1.0

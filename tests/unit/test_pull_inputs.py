@@ -21,6 +21,9 @@ from cupflow.fidelities.hyperelastic.options import ContactOptions, PullPath
         (["--step", "2", "--max-pull", "1"], "must not exceed"),
         (["--load", "-3"], "kPa"),
         (["--fidelity", "linear"], "hyperelastic"),
+        (["--press", "-1"], "--press -1.0 N must be a force from 0 (no press) to 5 N"),
+        (["--press", "6"], "--press 6.0 N must be a force from 0"),
+        (["--press", "nan"], "--press nan N"),
     ],
 )
 def test_bad_pull_inputs_are_refused(extra, words):
@@ -43,6 +46,8 @@ def test_an_unknown_direction_is_refused():
         PullPath(pair_share=0.0),
         PullPath(direction=(1.0, 0.0, 0.0), held=(False, True, True)),
         PullPath(max_mm=float("nan")),
+        PullPath(press_N=-1.0),
+        PullPath(press_N=1.0, held=(True, True, False)),
     ],
 )
 def test_bad_pull_paths_are_refused(path):

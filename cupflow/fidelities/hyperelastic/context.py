@@ -258,6 +258,7 @@ def _contact_values(contact: ContactOptions | None, pull: PullPath | None, krylo
             release_factor=float(pull.release_factor),
             release_steps=pull.release_steps,
             pair_share=float(pull.pair_share),
+            pull_press=float(pull.press_N),
         )
     return out
 

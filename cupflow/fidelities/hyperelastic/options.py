@@ -229,10 +229,14 @@ class PullPath:
     ``direction`` (a unit vector) up to ``max_mm``, in steps from ``step_mm`` (halved on a
     failure down to ``step_min_mm``, grown by 1.5 after an easy step up to ``step_max_mm``);
     the detachment is bracketed to ``tol_mm``.  ``held``: which components of the mount's
-    motion are prescribed (all three for a tool's rigid mount).  Before the mount moves, the
-    friction takes hold of the actuated lip: its coefficient comes down from
-    ``release_factor`` times mu to mu in ``release_steps`` geometric steps (pull.idp).  On the
-    soft slab the walk ends once the lip has slid ``pair_share`` of its mean element edge."""
+    motion are prescribed (all three for a tool's rigid mount).  ``press_N``: before the
+    actuation the top is pushed onto the substrate by that force (a preload, spread evenly over
+    the top plane), the chamber vented and the lip sticking, and the force stays on through the
+    actuation, the top otherwise free; the held mount then takes it over (mount.idp; 0, none).
+    Before the mount moves, the friction takes hold of the actuated lip: its coefficient comes
+    down from ``release_factor`` times mu to mu in ``release_steps`` geometric steps
+    (pull.idp).  On the soft slab the walk ends once the lip has slid ``pair_share`` of its
+    mean element edge."""
 
     direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
     max_mm: float = 5.0
@@ -244,6 +248,7 @@ class PullPath:
     held: tuple[bool, bool, bool] = (True, True, True)
     release_factor: float = 64.0
     release_steps: int = 6
+    press_N: float = 0.0
     # on a soft slab split from the base, the walk ends (``pairing_limit``) once a touching
     # point of the lip has slid this share of the lip's mean element edge along the slab: the
     # twin faces stay paired as meshed, which describes where the lip touches only while its
@@ -269,7 +274,10 @@ class PullPath:
         _check_number("pull release_factor", self.release_factor, low=1.0)
         _check_int("pull release_steps", self.release_steps, 1, 100)
         _check_number("pull pair_share", self.pair_share, low=0.0)
+        _check_number("pull press_N", self.press_N, low=0.0, strict=False)
         if len(self.held) != 3 or not all(isinstance(h, bool) for h in self.held) or not any(self.held):
             raise RenderError(f"pull held = {self.held!r} must be three booleans, at least one True.")
         if any(c != 0.0 and not h for c, h in zip(d, self.held, strict=True)):
             raise RenderError(f"the pull direction {d!r} moves a component the mount does not hold ({self.held!r}).")
+        if self.press_N > 0 and not self.held[2]:
+            raise RenderError(f"a press of {self.press_N!r} N needs the mount's z held (held = {self.held!r}).")

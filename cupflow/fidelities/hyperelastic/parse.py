@@ -29,6 +29,9 @@ REASONS = {
     "has a nearby equilibrium",
     "not_reached": "an earlier load was not reached",
     "contact": "the contact's active set did not settle (nodes kept opening and closing)",
+    "press_failed": "the press onto the substrate before the actuation found no state",
+    "chamber_closed": "the press pushes the chamber's ceiling to within a tenth of its height of the substrate, "
+    "where it would touch it (a contact the model does not have): press less",
 }
 
 
@@ -56,6 +59,7 @@ class RunRecord:
     pull_steps: list[tuple[float, float, str, int]] = field(default_factory=list)
     contact_passes: list[tuple[int, float, int, int, int, int, float, float]] = field(default_factory=list)
     pull_end: dict[str, Any] = field(default_factory=dict)
+    pull_pressed: dict[str, Any] = field(default_factory=dict)  # the state the press before a pull left
     pull_detach: list[dict[str, Any]] = field(default_factory=list)  # each state found detached while bracketing
     # "contact_load": the plane's resultants per load; "contact_node" rows:
     # (record index, node, x, y, gap (mm; above the plane or the slab's twin node), touching)
@@ -147,6 +151,10 @@ def parse_result(path: str | os.PathLike[str]) -> RunRecord:
                 )
             elif kind == "pull_detach":
                 rec.pull_detach.append(_pairs(tok[1:]))
+            elif kind == "pull_pressed":
+                rec.pull_pressed = _pairs(tok[1:])
+            elif kind == "pull_press":
+                pass  # each press step: read in the log, not a state of the curve
             elif kind == "pull_end":
                 rec.pull_end = _pairs(tok[1:])
             elif kind == "contact_load":
