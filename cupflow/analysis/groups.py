@@ -204,8 +204,9 @@ class Selection:
         ("" for the other scenarios)."""
         if self.pull is None:
             return ""
+        pressed = f", pressed on with {self.pull.press_N:g} N" if self.pull.press_N else ""
         return (
-            f"{PULLS[self.scenario]} pull at mu {self.pull.mu:g} (to {self.pull.max_mm:g} mm, "
+            f"{PULLS[self.scenario]} pull at mu {self.pull.mu:g}{pressed} (to {self.pull.max_mm:g} mm, "
             f"first step {self.pull.step_mm:g} mm)"
         )
 
@@ -308,13 +309,14 @@ def choose(
     ok_only: bool = True,
     scenario: str = "attachment",
     mu: float | None = None,
+    press: float | None = None,
 ) -> Selection:
     """The cases of one scenario, substrate, fidelity and mesh of ``df``.
 
     Only the cases of ``scenario`` take part (the attachment solves by default; an
     envelope's points are never ranked as attachment forces).  A pull scenario's cases
-    are those of one setting (:func:`one_pull_setting`: the friction ``mu``, needed when
-    the file holds several).
+    are those of one setting (:func:`one_pull_setting`: the friction ``mu`` and the press
+    ``press`` in N, each needed when the file holds several).
 
     Each left out (None) is the most accurate present among the groups with ok cases
     (all groups with ``ok_only=False`` when none has one): the rigid substrate over the
@@ -336,12 +338,14 @@ def choose(
     pull: PullSettings | None = None
     other_pulls: tuple[str, ...] = ()
     if scenario in PULLS:
-        df, pull, other_pulls = one_pull_setting(df, scenario, mu)
-    elif mu is not None:
-        raise SpecError(
-            f"--mu {mu:g} picks the friction of pull cases: give it with --scenario {' or '.join(PULLS)} "
-            f"(the scenario is {scenario})."
-        )
+        df, pull, other_pulls = one_pull_setting(df, scenario, mu, press)
+    else:
+        for name, value, what in (("--mu", mu, "the friction"), ("--press", press, "the press")):
+            if value is not None:
+                raise SpecError(
+                    f"{name} {value:g} picks {what} of pull cases: give it with --scenario {' or '.join(PULLS)} "
+                    f"(the scenario is {scenario})."
+                )
     every = groups(df)
     candidates = [g for g in every if g.n_ok] or ([] if ok_only else every)
     if not candidates:
@@ -371,13 +375,15 @@ def choose(
 
 
 def one_pull_setting(
-    df: pd.DataFrame, scenario: str, mu: float | None = None
+    df: pd.DataFrame, scenario: str, mu: float | None = None, press: float | None = None
 ) -> tuple[pd.DataFrame, PullSettings | None, tuple[str, ...]]:
     """The pull cases of ``df`` pulled with one setting, the setting, and notes on the others.
 
-    The friction is ``mu``, or the only one present (several, and none given, are refused:
-    no friction is more accurate than another).  Of that friction's walks, the one with ok
-    cases, the finest first step and then the longest travel is taken.
+    The friction is ``mu``, or the only one present, and the press ``press`` (N), or the only
+    one present (several, and none given, are refused: no friction or press is more accurate
+    than another; a file older than presses holds unpressed pulls).  Of that friction's and
+    press's walks, the one with ok cases, the finest first step and then the longest travel is
+    taken.
     """
     if df.empty or df["mu"].isna().all():
         return df, None, ()
@@ -395,6 +401,8 @@ def one_pull_setting(
     if len(others):
         notes.append(f"also in the file: {len(others)} {scenario} case(s) at another mu, left out; choose with --mu")
     rows = df[df["mu"] == hits[0]]
+    rows, pressed, press_notes = _one_press(rows, scenario, hits[0], press)
+    notes.extend(press_notes)
     walks = (
         rows.assign(ok=rows["status"] == "ok")
         .groupby(["pull_step_mm", "max_pull_mm"], dropna=False)["ok"]
@@ -412,7 +420,35 @@ def one_pull_setting(
             "then the longest travel, is taken)"
         )
     chosen = rows[(rows["pull_step_mm"] == step) & (rows["max_pull_mm"] == travel)]
-    return chosen, PullSettings(float(hits[0]), float(travel), float(step)), tuple(notes)
+    return chosen, PullSettings(float(hits[0]), float(travel), float(step), pressed), tuple(notes)
+
+
+def _one_press(
+    rows: pd.DataFrame, scenario: str, mu: float, press: float | None
+) -> tuple[pd.DataFrame, float, list[str]]:
+    """The rows of one press (N; a file older than presses: 0), the press, notes on the others."""
+    col = rows["press_N"].fillna(0.0) if "press_N" in rows else pd.Series(0.0, index=rows.index)
+    present = sorted(float(v) for v in col.unique())
+    listed = ", ".join(f"{v:g} N" for v in present)
+    if press is None:
+        if len(present) > 1:
+            raise SpecError(
+                f"the {scenario} cases at mu {mu:g} were pressed on with {listed}; choose one with --press."
+            )
+        press = present[0] if present else 0.0
+    hits = [v for v in present if abs(v - press) <= 1e-9 * max(1.0, abs(press))]
+    if not hits:
+        raise SpecError(
+            f"no {scenario} cases at mu {mu:g} pressed on with {press:g} N; they were pressed with {listed}."
+        )
+    keep = col == hits[0]
+    notes = []
+    if (~keep).any():
+        notes.append(
+            f"also in the file: {int((~keep).sum())} {scenario} case(s) at mu {mu:g} with another press, left out; "
+            "choose with --press"
+        )
+    return rows[keep], hits[0], notes
 
 
 def pull_scenario(df: pd.DataFrame) -> str:

@@ -451,6 +451,7 @@ def pulls(
     top: int | None = None,
     scenario: str | None = None,
     mu: float | None = None,
+    press: float | None = None,
     substrate: str | None = None,
     fidelity: str | None = None,
     mesh: str | None = None,
@@ -461,7 +462,7 @@ def pulls(
     the cup was still attached at the largest displacement (a lower bound) has an open marker."""
     if isinstance(data, pd.DataFrame):
         scenario = scenario or pull_scenario(data)
-    sel = selection(data, substrate, fidelity, mesh, scenario=scenario, mu=mu)
+    sel = selection(data, substrate, fidelity, mesh, scenario=scenario, mu=mu, press=press)
     if sel.pull is None:
         raise SpecError(
             f"plot pulls draws pull cases (sweep --scenario pull-normal or pull-shear); these are {sel.scenario} cases."

@@ -67,6 +67,7 @@ def selection(
     *,
     scenario: str | None = None,
     mu: float | None = None,
+    press: float | None = None,
 ) -> Selection:
     """``data`` itself if it is a :class:`Selection`, else its group of that scenario (default:
     the attachment), substrate, fidelity and mesh (each left out: the most accurate present,
@@ -79,8 +80,13 @@ def selection(
         if mu is not None and (data.pull is None or abs(data.pull.mu - mu) > 1e-9 * max(1.0, abs(mu))):
             settings = None if data.pull is None else pull_columns(data.pull)
             raise SpecError(f"mu {mu:g} differs from the selection's pull settings, {settings!r}.")
+        if press is not None and (data.pull is None or abs(data.pull.press_N - press) > 1e-9 * max(1.0, abs(press))):
+            settings = None if data.pull is None else pull_columns(data.pull)
+            raise SpecError(f"press {press:g} N differs from the selection's pull settings, {settings!r}.")
         return data
-    return choose(data, substrate=substrate, fidelity=fidelity, mesh=mesh, scenario=scenario or "attachment", mu=mu)
+    return choose(
+        data, substrate=substrate, fidelity=fidelity, mesh=mesh, scenario=scenario or "attachment", mu=mu, press=press
+    )
 
 
 def header(sel: Selection, load_kPa: float | None = None, n_designs: int | None = None) -> str:

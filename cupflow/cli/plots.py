@@ -6,7 +6,7 @@ import click
 
 from cupflow.cli import main
 from cupflow.cli.common import design_from_options, design_options, friendly
-from cupflow.cli.results import MU, library_messages, note, selection_options
+from cupflow.cli.results import MU, PRESS, library_messages, note, selection_options
 from cupflow.model.fidelity import FIDELITIES
 from cupflow.model.ids import PULLS
 
@@ -169,6 +169,7 @@ def _names(designs: str | None, top: int | None) -> list[str] | None:
     help="The pulls to draw (default: the file's one pull direction).",
 )
 @MU
+@PRESS
 @click.option("--designs", default=None, metavar="NAMES", help="Comma-separated design labels or preset names.")
 @click.option(
     "--top",
@@ -180,7 +181,7 @@ def _names(designs: str | None, top: int | None) -> list[str] | None:
 @_DPI
 @friendly
 @library_messages
-def plot_pulls(results, output, scenario, mu, designs, top, substrate, fidelity, mesh, dpi) -> None:  # type: ignore[no-untyped-def]
+def plot_pulls(results, output, scenario, mu, press, designs, top, substrate, fidelity, mesh, dpi) -> None:  # type: ignore[no-untyped-def]
     """The largest force each design resisted in its pull (sweep --scenario pull-normal or
     pull-shear) against the actuation load, for the named designs or the --top N.
 
@@ -198,7 +199,15 @@ def plot_pulls(results, output, scenario, mu, designs, top, substrate, fidelity,
 
     names = _names(designs, top)
     df = read_results(results)
-    sel = choose(df, substrate=substrate, fidelity=fidelity, mesh=mesh, scenario=scenario or pull_scenario(df), mu=mu)
+    sel = choose(
+        df,
+        substrate=substrate,
+        fidelity=fidelity,
+        mesh=mesh,
+        scenario=scenario or pull_scenario(df),
+        mu=mu,
+        press=press,
+    )
     note(sel)
     click.echo(plot_file("pulls", sel, output, dpi=dpi, designs=names, top=top))
 

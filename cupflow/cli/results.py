@@ -56,6 +56,15 @@ MU = click.option(
     help="With a pull scenario: only the pulls at this friction coefficient (needed when the file holds several).",
 )
 
+#: ``--press``: which pulls, when a file holds pulls pressed on with several forces.
+PRESS = click.option(
+    "--press",
+    type=float,
+    default=None,
+    help="With a pull scenario: only the pulls pressed on with this force in N, 0 for none (needed when the file "
+    "holds several).",
+)
+
 
 class _EchoHandler(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
@@ -114,6 +123,7 @@ def _table(rows: list[dict], columns: list[str]) -> str:
     "or pull-shear (sweep --scenario pull-...) by the force the cup resisted, max_force_N, at --load.",
 )
 @MU
+@PRESS
 @click.option(
     "--margin",
     type=float,
@@ -125,7 +135,7 @@ def _table(rows: list[dict], columns: list[str]) -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON list of rows, best first (no header).")
 @friendly
 @library_messages
-def rank(results, load, substrate, fidelity, mesh, top, scenario, mu, margin, as_json) -> None:  # type: ignore[no-untyped-def]
+def rank(results, load, substrate, fidelity, mesh, top, scenario, mu, press, margin, as_json) -> None:  # type: ignore[no-untyped-def]
     """Rank the designs in RESULTS by attachment force F at one load.
 
     One substrate, fidelity and mesh at a time: by default the most accurate
@@ -156,7 +166,7 @@ def rank(results, load, substrate, fidelity, mesh, top, scenario, mu, margin, as
             raise click.UsageError("--scenario envelope ranks with --margin FRACTION, a fraction of each p_crit.")
         if load is not None:
             raise click.UsageError("--margin ranks at each design's own load below its p_crit: drop --load.")
-        _rank_at_margin(results, margin, substrate, fidelity, mesh, top, mu, as_json)
+        _rank_at_margin(results, margin, substrate, fidelity, mesh, top, mu, press, as_json)
         return
     sel = choose(
         read_results(results),
@@ -165,6 +175,7 @@ def rank(results, load, substrate, fidelity, mesh, top, scenario, mu, margin, as
         mesh=mesh,
         scenario=scenario or "attachment",
         mu=mu,
+        press=press,
     )
     note(sel)
     at, load_v = sel.at_load(load)
@@ -186,12 +197,13 @@ def rank(results, load, substrate, fidelity, mesh, top, scenario, mu, margin, as
     click.echo(_table(rows, columns))
 
 
-def _rank_at_margin(results, margin, substrate, fidelity, mesh, top, mu, as_json) -> None:  # type: ignore[no-untyped-def]
+def _rank_at_margin(results, margin, substrate, fidelity, mesh, top, mu, press, as_json) -> None:  # type: ignore[no-untyped-def]
     from cupflow.analysis.groups import choose
     from cupflow.analysis.rank import F_SIGN, rank_at_margin, rank_json
     from cupflow.store.results import read_results
 
-    sel = choose(read_results(results), substrate=substrate, fidelity=fidelity, mesh=mesh, scenario="envelope", mu=mu)
+    df = read_results(results)
+    sel = choose(df, substrate=substrate, fidelity=fidelity, mesh=mesh, scenario="envelope", mu=mu, press=press)
     note(sel)
     table = rank_at_margin(sel, margin, top=top)
     rows = rank_json(table)
@@ -271,9 +283,10 @@ def trends(results, load, substrate, fidelity, mesh, as_json) -> None:  # type: 
     "or the pulls (sweep --scenario pull-normal or pull-shear).",
 )
 @MU
+@PRESS
 @friendly
 @library_messages
-def export(results, output, substrate, fidelity, mesh, all_groups, all_records, scenario, mu) -> None:  # type: ignore[no-untyped-def]
+def export(results, output, substrate, fidelity, mesh, all_groups, all_records, scenario, mu, press) -> None:  # type: ignore[no-untyped-def]
     """Export the cases of RESULTS (one row per case, every column) as CSV.
 
     One substrate, fidelity and mesh at a time, as `cupflow rank` (failed
@@ -297,7 +310,9 @@ def export(results, output, substrate, fidelity, mesh, all_groups, all_records, 
             )
         rows = df
     else:
-        sel = choose(df, substrate=substrate, fidelity=fidelity, mesh=mesh, ok_only=False, scenario=scenario, mu=mu)
+        sel = choose(
+            df, substrate=substrate, fidelity=fidelity, mesh=mesh, ok_only=False, scenario=scenario, mu=mu, press=press
+        )
         note(sel)
         rows = sel.cases
     text = write_table(rows, output)

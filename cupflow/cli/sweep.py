@@ -179,6 +179,13 @@ def _fid_text(f: Fidelity) -> str:
     default=None,
     help=f"With a pull scenario: the mount's largest displacement in mm [default: {DEFAULT_MAX_MM:g}].",
 )
+@click.option(
+    "--press",
+    type=float,
+    default=None,
+    help="With a pull scenario: push each design onto the substrate with this force in N before actuating it, as "
+    "`cupflow pull --press` [default: 0, no press].",
+)
 @click.option("--dry-run", is_flag=True, help="Print the plan and a time estimate; solve nothing.")
 @click.option(
     "--calibrate/--no-calibrate",
@@ -235,6 +242,7 @@ def sweep(  # type: ignore[no-untyped-def]
     step,
     mu,
     max_pull,
+    press,
     dry_run,
     calibrate,
     timeout,
@@ -305,7 +313,7 @@ def sweep(  # type: ignore[no-untyped-def]
         "best_of": best_of,
         "best": 5 if best is None else best,
     }
-    walk = {"max_load": max_load, "step": step, "mu": mu, "max_pull": max_pull}
+    walk = {"max_load": max_load, "step": step, "mu": mu, "max_pull": max_pull, "press": press}
     given = {key: value for key, value in walk.items() if value is not None}
     if scenario != "attachment" or given:
         plan_options.update(scenario=scenario, **given)
@@ -432,7 +440,7 @@ def _scenario_text(plan: Plan) -> str:
         return (
             f", {plan.scenario} scenario: each design actuated to each load, then its mount pulled "
             f"{PULLS[plan.scenario]} until it lets go or has moved {s.max_mm:g} mm (first step {s.step_mm:g} mm, "
-            f"mu {s.mu:g}), one job per design and load"
+            f"mu {s.mu:g}{f', pressed on with {s.press_N:g} N' if s.press_N else ''}), one job per design and load"
         )
     return f", {plan.scenario} scenario" if plan.scenario != "attachment" else ""
 

@@ -44,15 +44,20 @@ def force_column(scenario: str) -> str:
 @dataclass(frozen=True)
 class PullSettings:
     """What a pull case is pulled with, part of its id: the Coulomb friction coefficient of the
-    lip, the mount's largest displacement and its first step in mm.  Plain data: the pull's
-    own check (:func:`cupflow.scenarios.pull.check_pull`) says which values it takes."""
+    lip, the mount's largest displacement and its first step in mm, and the press before the
+    actuation in N (0: none).  Plain data: the pull's own check
+    (:func:`cupflow.scenarios.pull.check_pull`) says which values it takes."""
 
     mu: float
     max_mm: float
     step_mm: float
+    press_N: float = 0.0
 
     def params(self) -> dict[str, float]:
-        return {"mu": float(self.mu), "max_mm": float(self.max_mm), "step_mm": float(self.step_mm)}
+        out = {"mu": float(self.mu), "max_mm": float(self.max_mm), "step_mm": float(self.step_mm)}
+        if self.press_N:  # an unpressed pull keeps the id it had before presses existed
+            out["press_N"] = float(self.press_N)
+        return out
 
 
 #: Hex digits kept from the SHA-256 digest (64 bits: collisions are negligible

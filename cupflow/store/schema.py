@@ -28,7 +28,9 @@ SCHEMA_NAME = "cupflow-results"
 #: 3: a pull's settings (``mu``, ``max_pull_mm``, ``pull_step_mm``) and answer (``max_force_N``,
 #: ``detached_at_mm``, ``pull_end``, ``gap_x_mm``, ``gap_y_mm``, ``pull_curve``); a version-1 or
 #: -2 file reads with them missing, and an append adds them and raises its version.
-SCHEMA_VERSION = 3
+#: 4: a pull's press before the actuation (``press_N``); an older file reads with it missing (its
+#: pulls were not pressed), and an append adds it and raises its version.
+SCHEMA_VERSION = 4
 
 #: The status of an envelope's load past its limit point: not a failure, the end of its curve.
 BEYOND_LIMIT = "beyond_limit"
@@ -77,6 +79,7 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("mu", "f8", ""),
     ("max_pull_mm", "f8", "mm"),
     ("pull_step_mm", "f8", "mm"),
+    ("press_N", "f8", "N"),
     ("max_force_N", "f8", "N"),
     ("detached_at_mm", "f8", "mm"),
     ("pull_end", "str", ""),
@@ -148,6 +151,8 @@ COLUMN_DESCRIPTIONS: dict[str, str] = {
     "mu": "pull: Coulomb friction coefficient of the lip on the substrate (NaN otherwise)",
     "max_pull_mm": "pull: the mount's largest displacement asked for (NaN otherwise)",
     "pull_step_mm": "pull: the mount's first displacement step (NaN otherwise)",
+    "press_N": "pull: the press onto the substrate before the actuation, 0 for none (NaN otherwise, and in a "
+    "file of schema version 3 or older, whose pulls were not pressed)",
     "max_force_N": "pull: the largest force on the mount the cup resisted over its converged, sealed curve; "
     "a lower bound when pull_end is max_displacement or pairing_limit (NaN: not attached, failed, or no pull)",
     "detached_at_mm": "pull: the mount's displacement at detachment, bracketed by halving the last step "
@@ -230,7 +235,7 @@ def float_or_none(v: Any) -> float | None:
 
 def pull_columns(pull: PullSettings) -> dict[str, float]:
     """A pull's settings as the results file's columns."""
-    return {"mu": pull.mu, "max_pull_mm": pull.max_mm, "pull_step_mm": pull.step_mm}
+    return {"mu": pull.mu, "max_pull_mm": pull.max_mm, "pull_step_mm": pull.step_mm, "press_N": pull.press_N}
 
 
 def case_record(

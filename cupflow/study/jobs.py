@@ -103,6 +103,7 @@ def _pull(job: Job, puller: Solver) -> SolveReport | Pull:
         fidelity=job.fidelity,
         max_mm=s.max_mm,
         step_mm=s.step_mm,
+        press_N=s.press_N,
         timeout=job.timeout,
     )
 

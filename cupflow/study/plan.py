@@ -110,6 +110,7 @@ def make_plan(
     step: float | None = None,
     mu: float | None = None,
     max_pull: float | None = None,
+    press: float | None = None,
 ) -> Plan:
     """Select the designs and list the jobs still to run against the results file at ``path``.
 
@@ -121,7 +122,8 @@ def make_plan(
     (:func:`cupflow.scenarios.envelope.walk_loads`) instead of the study's loads,
     at the hyperelastic fidelity.  ``scenario="pull-normal"`` or ``"pull-shear"`` actuates
     each design to each of the study's loads and pulls its mount (friction ``mu``, up to
-    ``max_pull`` mm, first step ``step`` mm; :func:`cupflow.scenarios.pull.pull`), one
+    ``max_pull`` mm, first step ``step`` mm, pressed on by ``press`` N first;
+    :func:`cupflow.scenarios.pull.pull`), one
     job per design and load; what the pull cannot take is refused here, before any job runs.
     """
     if limit is not None and sample is not None:
@@ -153,7 +155,7 @@ def make_plan(
             f"--scenario envelope, {' or '.join(PULLS)}."
         )
     if scenario not in PULLS:
-        for name, value in (("--mu", mu), ("--max-pull", max_pull)):
+        for name, value in (("--mu", mu), ("--max-pull", max_pull), ("--press", press)):
             if value is not None:
                 raise SpecError(
                     f"{name} {value:g} sets a pull: give it with --scenario {' or '.join(PULLS)} "
@@ -165,7 +167,7 @@ def make_plan(
     fid = fid.for_substrate(study.substrate.kind)
     if scenario in PULLS:
         fid = fid.for_contact()
-    pull = _pull_settings(study, fid, scenario, mu, max_pull, step) if scenario in PULLS else None
+    pull = _pull_settings(study, fid, scenario, mu, max_pull, step, press) if scenario in PULLS else None
     designs = list(study.designs)
     if best_of is not None:
         designs = best_designs(best_of, designs, best)
@@ -183,6 +185,7 @@ def _pull_settings(
     mu: float | None,
     max_pull: float | None,
     step: float | None,
+    press: float | None = None,
 ) -> PullSettings:
     """A pull scenario's settings (the pull's defaults where None), checked at every load as
     :func:`cupflow.scenarios.pull.pull` checks them."""
@@ -193,9 +196,12 @@ def _pull_settings(
         mu=DEFAULT_MU if mu is None else mu,
         max_mm=DEFAULT_MAX_MM if max_pull is None else max_pull,
         step_mm=DEFAULT_STEP_MM if step is None else step,
+        press_N=0.0 if press is None else press,
     )
     for p in study.loads:
-        check_pull(study.substrate, p, PULLS[scenario], settings.mu, fid, settings.max_mm, settings.step_mm)
+        check_pull(
+            study.substrate, p, PULLS[scenario], settings.mu, fid, settings.max_mm, settings.step_mm, settings.press_N
+        )
     return settings
 
 

@@ -26,9 +26,10 @@ from cupflow.study.estimate import PULL_FACTOR
 from cupflow.study.jobs import Job, JobOutcome, job_records
 
 
-def resisted(design, load, direction, mu):
-    """The fake pull's largest force in N: 0.01 (1 + R - H1 / 3) p, times mu sideways (no two designs tie)."""
-    force = 0.01 * (1 + design.R - design.H1 / 3) * load
+def resisted(design, load, direction, mu, press_N=0.0):
+    """The fake pull's largest force in N: 0.01 (1 + R - H1 / 3) p, times mu sideways (no two designs tie),
+    times 1 + the press in N."""
+    force = 0.01 * (1 + design.R - design.H1 / 3) * load * (1 + press_N)
     return force * mu if direction == "shear" else force
 
 
@@ -41,6 +42,7 @@ def fake_pull(
     fidelity=None,
     max_mm=5.0,
     step_mm=0.1,
+    press_N=0.0,
     workdir=None,
     keep=None,
     templates=None,
@@ -58,7 +60,7 @@ def fake_pull(
     common = {"direction": direction, "load_kPa": load, "mu": mu, "substrate": substrate.kind, "attached": attached}
     if design.H1 == 3.0:
         return Pull(**common, curve=[], reason="not_attached", detached_at_mm=None, where=(4.0, 0.5))
-    top = resisted(design, load, direction, mu)
+    top = resisted(design, load, direction, mu, press_N)
     curve = [
         PullPoint(k * step_mm, top * k / 4, dP * (1 - 0.1 * k), dV, 12.0 - k, 0.5 * k, 0.3, k, 40 - k, 0.0)
         for k in range(5)
@@ -183,6 +185,30 @@ def test_pulls_at_two_frictions_are_never_ranked_together(tmp_path, ranked_spec,
         assert "at another mu, left out; choose with --mu" in r.stderr
     r = CliRunner().invoke(main, ["rank", str(out), "--scenario", "pull-normal"])
     assert r.exit_code == 1 and "no pull-normal cases" in r.output
+
+
+def test_pulls_with_two_presses_are_never_ranked_together(tmp_path, ranked_spec, fake):
+    """A press moves the force resisted: two sweeps into one file, unpressed and pressed on with
+    0.5 N, are two settings, each case with an id of its own and its press stored; rank and plot
+    ask which, and rank each by its own forces."""
+    pull = fake("fake_pull")
+    out = tmp_path / "pulls.h5"
+    for press in ("0", "0.5"):
+        args = _sweep(ranked_spec, out, "--scenario", "pull-normal", "--press", press, "--limit", "3")
+        assert CliRunner().invoke(main, args, obj={"solver": pull}).exit_code == 0
+    df = read_results(out)
+    assert len(df) == 12 and df["case_id"].nunique() == 12 and sorted(df["press_N"].unique()) == [0.0, 0.5]
+    r = CliRunner().invoke(main, ["rank", str(out), "--scenario", "pull-normal"])
+    assert r.exit_code == 1 and "pressed on with 0 N, 0.5 N; choose one with --press" in r.output
+    r = CliRunner().invoke(main, ["plot", "pulls", str(out), "--top", "2", "-o", str(tmp_path / "p.png")])
+    assert r.exit_code == 1 and "choose one with --press" in r.output
+    designs = load_study(ranked_spec).designs[:3]
+    for press in (0.0, 0.5):
+        r = CliRunner().invoke(main, ["rank", str(out), "--scenario", "pull-normal", "--press", str(press), "--json"])
+        assert r.exit_code == 0, r.output
+        forces = sorted((resisted(d, 16.0, "normal", 0.5, press) for d in designs), reverse=True)
+        assert [row["max_force_N"] for row in json.loads(r.stdout)] == pytest.approx(forces, rel=1e-12)
+        assert "with another press, left out; choose with --press" in r.stderr
 
 
 def test_a_pull_sweeps_dry_run_describes_the_pull(tmp_path, ranked_spec, fake):

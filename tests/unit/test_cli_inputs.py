@@ -157,6 +157,8 @@ PULL = ["--fidelity", "hyperelastic", "--mesh-size", "3", "--dry-run", "--no-cal
         (["--scenario", "pull-normal", "--max-pull", "0"], 1, "--max-pull = 0.0 mm must be positive"),
         (["--scenario", "pull-normal", "--mu", "0"], 1, "positive friction coefficient"),
         (["--scenario", "pull-normal", "--mu", "12"], 1, "--mu 12.0 must be a friction coefficient from 0 to 10"),
+        (["--press", "0.5"], 1, "--press 0.5 sets a pull"),
+        (["--scenario", "pull-normal", "--press", "6"], 1, "--press 6.0 N must be a force from 0 (no press) to 5 N"),
         (["--scenario", "pull-normal", "--refine-top", "2"], 2, "--scenario pull-normal runs one fidelity"),
         (["--scenario", "pull-up"], 2, "'pull-up' is not one of"),
     ],

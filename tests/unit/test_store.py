@@ -7,6 +7,7 @@ import hashlib
 import json
 import logging
 import math
+import re
 import warnings
 
 import h5py
@@ -166,6 +167,7 @@ ADDED = {
         "gap_y_mm",
         "pull_curve",
     ),
+    4: ("press_N",),
 }
 
 
@@ -215,7 +217,7 @@ def test_a_version_1_file_reads_as_attachment_cases_and_an_append_raises_its_ver
     env = [dict(r, scenario="envelope", p_crit_kPa=7.0) for r in _records(preset("design2"))]
     write_records(path, env)
     with h5py.File(path) as f:
-        assert f.attrs["schema_version"] == SCHEMA_VERSION == 3
+        assert f.attrs["schema_version"] == SCHEMA_VERSION == 4
     df = read_results(path)
     assert list(df["scenario"]) == ["attachment"] * 3 + ["envelope"] * 3
     assert df["p_crit_kPa"].iloc[:3].isna().all() and (df["p_crit_kPa"].iloc[3:] == 7.0).all()
@@ -275,8 +277,16 @@ def test_a_pull_case_has_an_id_of_its_own_for_each_setting_and_the_others_keep_t
     )
     variants = [("pull-normal", pulled), ("pull-shear", pulled)]
     variants += [("pull-normal", PullSettings(*s)) for s in ((0.8, 5.0, 0.1), (0.5, 2.0, 0.1), (0.5, 5.0, 0.05))]
+    variants += [("pull-normal", PullSettings(0.5, 5.0, 0.1, 0.5))]
     ids = {case_id(d, sub, 16.0, fid, scenario, s) for scenario, s in variants}
-    assert len(ids) == 5 and case_id(d, sub, 16.0, fid) not in ids
+    assert len(ids) == 6 and case_id(d, sub, 16.0, fid) not in ids
+    # an unpressed pull keeps the id it had before presses existed; a pressed one hashes its press
+    assert case_id(d, sub, 16.0, fid, "pull-shear", PullSettings(0.5, 5.0, 0.1, 0.0)) == case_id(
+        d, sub, 16.0, fid, "pull-shear", pulled
+    )
+    assert case_id(d, sub, 16.0, fid, "pull-shear", PullSettings(0.5, 5.0, 0.1, 0.5)) == digest(
+        {**point, "scenario": "pull-shear", "pull": {"mu": 0.5, "max_mm": 5.0, "step_mm": 0.1, "press_N": 0.5}}
+    )
     with pytest.raises(SpecError, match="take settings"):
         case_id(d, sub, 16.0, fid, "pull-normal")
     with pytest.raises(SpecError, match="take settings"):
@@ -565,3 +575,33 @@ def test_merge_metadata_lists_every_model_version():
     assert merge_metadata({"model_version": "2"}, {"model_version": "2"}) == {}
     assert merge_metadata({"model_version": "1"}, {"model_version": "2"}) == {"model_version": "1, 2"}
     assert merge_metadata({"model_version": "1, 2"}, {"model_version": "2"}) == {}
+
+
+def test_a_version_3_file_reads_its_pulls_as_unpressed_and_ranks_them_beside_pressed_ones(tmp_path):
+    """Schema 4 added a pull's press: a version-3 file's pulls read with it missing (NaN, pulled
+    without a press); appended pressed pulls carry theirs, and a ranking of the file takes one
+    press: refused without --press while two are present, each press's own cases with it."""
+    from cupflow.analysis.groups import choose
+
+    path = tmp_path / "r.h5"
+    write_records(path, _pulls(preset("design1")))
+    _as_version(path, 3)
+    assert read_results(path)["press_N"].isna().all()
+    pressed = [dict(r, press_N=0.5) for r in _pulls(preset("design2"))]
+    for r in pressed:
+        r["case_id"] = case_id(preset("design2"), Substrate(), r["p_in_kPa"], Fidelity(name="hyperelastic",
+                               mesh_size=3.0), "pull-normal", PullSettings(0.5, 5.0, 0.1, 0.5))  # fmt: skip
+    write_records(path, pressed)
+    with h5py.File(path) as f:
+        assert f.attrs["schema_version"] == SCHEMA_VERSION == 4 and f["cases"]["press_N"].attrs["units"] == "N"
+    df = read_results(path)
+    assert df["press_N"].iloc[:2].isna().all() and (df["press_N"].iloc[2:] == 0.5).all()
+    with pytest.raises(SpecError, match=re.escape("pressed on with 0 N, 0.5 N; choose one with --press")):
+        choose(df, scenario="pull-normal")
+    plain = choose(df, scenario="pull-normal", press=0)
+    assert set(plain.cases["design"]) == {preset("design1").label()} and plain.pull.press_N == 0.0
+    assert "with another press" in " ".join(plain.other_pulls)
+    firm = choose(df, scenario="pull-normal", press=0.5)
+    assert set(firm.cases["design"]) == {preset("design2").label()} and "pressed on with 0.5 N" in firm.pulled
+    with pytest.raises(SpecError, match=re.escape("no pull-normal cases at mu 0.5 pressed on with 1 N")):
+        choose(df, scenario="pull-normal", press=1)
