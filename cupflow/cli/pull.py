@@ -120,7 +120,11 @@ def pull_command(  # type: ignore[no-untyped-def]
     else:
         _echo(design.label(), fid.describe(), result)
     if plot_path is not None:
-        title = f"{design.label()}: {direction} pull at {load:g} kPa, mu {mu:g}, {sub.kind} substrate\n{fid.describe()}"
+        pressed = f", pressed on with {press:g} N" if press else ""
+        title = (
+            f"{design.label()}: {direction} pull at {load:g} kPa, mu {mu:g}{pressed}, {sub.kind} substrate\n"
+            f"{fid.describe()}"
+        )
         out = plot_pull(result, title, plot_path, dpi=dpi)
         if not as_json:
             click.echo(f"figure: {out}")

@@ -164,25 +164,42 @@ def test_a_pull_sweep_stores_each_pull_and_ranks_the_designs_by_the_force_resist
     assert r.exit_code == 1 and "no attachment cases" in r.output and "plot pulls" in r.output
 
 
+def _two_settings_in_one_file(tmp_path, ranked_spec, fake, scenario, option, values):
+    """Two sweeps of ``scenario`` into one file, ``option`` at each of ``values``: 12 cases of
+    their own; the file."""
+    pull = fake("fake_pull")
+    out = tmp_path / "pulls.h5"
+    for value in values:
+        args = _sweep(ranked_spec, out, "--scenario", scenario, option, value, "--limit", "3")
+        assert CliRunner().invoke(main, args, obj={"solver": pull}).exit_code == 0
+    df = read_results(out)
+    assert len(df) == 12 and df["case_id"].nunique() == 12
+    return out, df
+
+
+def _ranked_by_their_own_forces(out, ranked_spec, scenario, option, values, force, left_out):
+    """``rank`` of each setting ranks the three designs by ``force(design, value)``, the other
+    setting's cases left out with the note ``left_out``."""
+    designs = load_study(ranked_spec).designs[:3]
+    for value in values:
+        r = CliRunner().invoke(main, ["rank", str(out), "--scenario", scenario, option, str(value), "--json"])
+        assert r.exit_code == 0, r.output
+        forces = sorted((force(d, value) for d in designs), reverse=True)
+        assert [row["max_force_N"] for row in json.loads(r.stdout)] == pytest.approx(forces, rel=1e-12)
+        assert left_out in r.stderr
+
+
 def test_pulls_at_two_frictions_are_never_ranked_together(tmp_path, ranked_spec, fake):
     """A shear pull's force moves with mu: two sweeps at two mu into one file are two settings,
     each a case of its own; rank asks which, and ranks each by its own forces."""
-    pull = fake("fake_pull")
-    out = tmp_path / "shear.h5"
-    for mu in ("0.5", "1"):
-        args = _sweep(ranked_spec, out, "--scenario", "pull-shear", "--mu", mu, "--limit", "3")
-        assert CliRunner().invoke(main, args, obj={"solver": pull}).exit_code == 0
-    df = read_results(out)
-    assert len(df) == 12 and df["case_id"].nunique() == 12 and sorted(df["mu"].unique()) == [0.5, 1.0]
+    out, df = _two_settings_in_one_file(tmp_path, ranked_spec, fake, "pull-shear", "--mu", ("0.5", "1"))
+    assert sorted(df["mu"].unique()) == [0.5, 1.0]
     r = CliRunner().invoke(main, ["rank", str(out), "--scenario", "pull-shear"])
     assert r.exit_code == 1 and "pulled at mu 0.5, 1; choose one with --mu" in r.output
-    designs = load_study(ranked_spec).designs[:3]
-    for mu in (0.5, 1.0):
-        r = CliRunner().invoke(main, ["rank", str(out), "--scenario", "pull-shear", "--mu", str(mu), "--json"])
-        assert r.exit_code == 0, r.output
-        forces = sorted((resisted(d, 16.0, "shear", mu) for d in designs), reverse=True)
-        assert [row["max_force_N"] for row in json.loads(r.stdout)] == pytest.approx(forces, rel=1e-12)
-        assert "at another mu, left out; choose with --mu" in r.stderr
+    _ranked_by_their_own_forces(
+        out, ranked_spec, "pull-shear", "--mu", (0.5, 1.0), lambda d, mu: resisted(d, 16.0, "shear", mu),
+        "at another mu, left out; choose with --mu",
+    )  # fmt: skip
     r = CliRunner().invoke(main, ["rank", str(out), "--scenario", "pull-normal"])
     assert r.exit_code == 1 and "no pull-normal cases" in r.output
 
@@ -191,24 +208,16 @@ def test_pulls_with_two_presses_are_never_ranked_together(tmp_path, ranked_spec,
     """A press moves the force resisted: two sweeps into one file, unpressed and pressed on with
     0.5 N, are two settings, each case with an id of its own and its press stored; rank and plot
     ask which, and rank each by its own forces."""
-    pull = fake("fake_pull")
-    out = tmp_path / "pulls.h5"
-    for press in ("0", "0.5"):
-        args = _sweep(ranked_spec, out, "--scenario", "pull-normal", "--press", press, "--limit", "3")
-        assert CliRunner().invoke(main, args, obj={"solver": pull}).exit_code == 0
-    df = read_results(out)
-    assert len(df) == 12 and df["case_id"].nunique() == 12 and sorted(df["press_N"].unique()) == [0.0, 0.5]
+    out, df = _two_settings_in_one_file(tmp_path, ranked_spec, fake, "pull-normal", "--press", ("0", "0.5"))
+    assert sorted(df["press_N"].unique()) == [0.0, 0.5]
     r = CliRunner().invoke(main, ["rank", str(out), "--scenario", "pull-normal"])
     assert r.exit_code == 1 and "pressed on with 0 N, 0.5 N; choose one with --press" in r.output
     r = CliRunner().invoke(main, ["plot", "pulls", str(out), "--top", "2", "-o", str(tmp_path / "p.png")])
     assert r.exit_code == 1 and "choose one with --press" in r.output
-    designs = load_study(ranked_spec).designs[:3]
-    for press in (0.0, 0.5):
-        r = CliRunner().invoke(main, ["rank", str(out), "--scenario", "pull-normal", "--press", str(press), "--json"])
-        assert r.exit_code == 0, r.output
-        forces = sorted((resisted(d, 16.0, "normal", 0.5, press) for d in designs), reverse=True)
-        assert [row["max_force_N"] for row in json.loads(r.stdout)] == pytest.approx(forces, rel=1e-12)
-        assert "with another press, left out; choose with --press" in r.stderr
+    _ranked_by_their_own_forces(
+        out, ranked_spec, "pull-normal", "--press", (0.0, 0.5), lambda d, p: resisted(d, 16.0, "normal", 0.5, p),
+        "with another press, left out; choose with --press",
+    )  # fmt: skip
 
 
 def test_a_pull_sweeps_dry_run_describes_the_pull(tmp_path, ranked_spec, fake):
