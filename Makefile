@@ -101,11 +101,12 @@ envelopes:  ## design1's ballooning envelope on both substrates (hyperelastic, u
 	$(CUPFLOW) envelope --preset design1 --mesh-size 2 --plot docs/img/envelope_design1_rigid.png --dpi 110
 	$(CUPFLOW) envelope --preset design1 --mesh-size 2 --substrate soft --plot docs/img/envelope_design1_soft.png --dpi 110
 
-pulls:  ## design1 at 16 kPa pulled off, normal and shear, rigid and soft (hyperelastic, uniform 2 mm, mu 10), figures in docs/img
+pulls:  ## design1 at 16 kPa pulled off, normal and shear, rigid and soft (mu 10); the study's best pressed on (mu 0.5); figures in docs/img
 	$(CUPFLOW) pull --preset design1 --mesh-size 2 --load 16 --mu 10 --direction normal --plot docs/img/pull_design1_normal.png --dpi 110
 	$(CUPFLOW) pull --preset design1 --mesh-size 2 --load 16 --mu 10 --direction shear --plot docs/img/pull_design1_shear.png --dpi 110
 	$(CUPFLOW) pull --preset design1 --mesh-size 2 --load 16 --mu 10 --direction normal --substrate soft --plot docs/img/pull_design1_soft_normal.png --dpi 110
 	$(CUPFLOW) pull --preset design1 --mesh-size 2 --load 16 --mu 10 --direction shear --substrate soft --plot docs/img/pull_design1_soft_shear.png --dpi 110
+	$(CUPFLOW) pull --R 2.5 --W 1.3 --H1 1 --H2 3 --H3 2 --H4 1 --mesh-size 2 --load 16 --mu 0.5 --press 0.5 --direction normal --plot docs/img/pull_best_pressed_normal.png --dpi 110
 
 figures:  ## the plots of the stored studies
 	$(CUPFLOW) plot parallel $(OUT)/paper-rigid.h5 -o $(OUT)/paper-rigid-parallel.png
