@@ -68,15 +68,17 @@ def test_a_lip_that_slides_open_as_the_friction_takes_hold_is_not_attached(tmp_p
     assert f"{lost:.3g}" in doc["reason_text"] and f"{held:.3g}" in doc["reason_text"]
 
 
-def test_a_press_before_the_actuation_is_carried_by_the_plane_then_by_the_mount(tmp_path):
+@pytest.mark.parametrize(("mesh", "load"), [("3", "9"), pytest.param("2", "16", marks=pytest.mark.slow)])
+def test_a_press_before_the_actuation_is_carried_by_the_plane_then_by_the_mount(mesh, load):
     """The surgeon's preload: the study's best design (R2.5_W1.3_H1-3-2-1) pushed onto the rigid
     plane with 0.5 N, the chamber vented, then actuated with the push on and pulled off at mu
-    0.5.  In the pressed state the plane carries the push (its contact resultant is the load
-    applied: the gas is at atmospheric pressure), the top settles and the chamber stays open;
-    the held mount then takes the push over, so the walk starts from pushing and climbs through
-    zero to the detachment, every state sealed."""
+    0.5 (on a coarse mesh, and at the pull's production setting behind the slow marker).  In
+    the pressed state the plane carries the push (its contact resultant is the load applied: the
+    gas is at atmospheric pressure), the top settles and the chamber stays open; the held mount
+    then takes the push over, so the walk starts from pushing and climbs through zero to the
+    detachment, every state sealed."""
     design = ["--R", "2.5", "--W", "1.3", "--H1", "1", "--H2", "3", "--H3", "2", "--H4", "1"]
-    args = ["pull", *design, "--mesh-size", "3", "--load", "9", "--mu", "0.5", "--press", "0.5", "--json"]
+    args = ["pull", *design, "--mesh-size", mesh, "--load", load, "--mu", "0.5", "--press", "0.5", "--json"]
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 0, r.output
     doc = json.loads(r.stdout)
