@@ -74,7 +74,8 @@ if set(PULLS.values()) != set(DIRECTIONS):
 class PullPoint:
     """One converged, sealed state of the pull.  Forces in N (the mount's force on the cup
     along the direction, the base's normal resultant), areas in mm^2 (undeformed): the lip's
-    touching and slipping parts, and the wet part (the chamber's gas under the lifted lip);
+    touching and slipping parts, and the wet part (the chamber's gas under the lifted lip), and
+    the chamber's opening projected on the substrate's plane;
     ``slide_mm``, the farthest a touching point of the lip has moved along the substrate's
     surface since the start (on the soft slab, relative to the slab's surface under it)."""
 
@@ -90,6 +91,9 @@ class PullPoint:
     wet_area_mm2: float
     slide_mm: float = 0.0
     sealed: bool = True
+    # the chamber's opening projected on the rigid plane, with the wet gap (mm^2; None on the soft
+    # slab): the air pushes the cup onto the plane with -dP times it
+    opening_mm2: float | None = None
 
 
 @dataclass
@@ -284,6 +288,7 @@ def _from_record(
                 touching_nodes=int(d["touching"]),
                 wet_area_mm2=float(d.get("wet_area", 0.0)),
                 slide_mm=float(d.get("slide", 0.0)),
+                opening_mm2=float(d["opening"]) if "opening" in d else None,
             )
         )
     end = rec.pull_end

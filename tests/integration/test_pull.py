@@ -28,7 +28,19 @@ def _walked_from_attachment_to_detachment(doc: dict) -> list[dict]:
     assert first["dP_kPa"] == pytest.approx(doc["attached"]["dP_kPa"], rel=0.02)
     assert doc["detached_at_mm"] > curve[-1]["displacement_mm"]
     assert doc["max_force_N"] == max(row["force_N"] for row in curve)
+    # pulled straight off the rigid plane: the mount's force is its whole vertical reaction
+    for row in curve if (doc["substrate"], doc["direction"]) == ("rigid", "normal") else ():
+        _balanced(row)
     return curve
+
+
+def _balanced(row: dict) -> None:
+    """A state of a pull on the rigid plane in vertical balance: the plane pushes up with what
+    the mount pushes down plus the air's push on the sealed chamber's opening, -dP times its area
+    projected on the plane (kPa mm^2 = mN), to 1e-3."""
+    assert 490.87 < row["opening_mm2"] < 1.2 * 490.87  # the base area A of these designs, spread by the lip
+    gas = -row["dP_kPa"] * row["opening_mm2"] / 1000.0
+    assert row["normal_N"] == pytest.approx(gas - row["force_N"], rel=1e-3)
 
 
 @pytest.mark.parametrize("substrate", ["rigid", pytest.param("soft", marks=pytest.mark.slow)])
@@ -92,6 +104,9 @@ def test_a_press_before_the_actuation_is_carried_by_the_plane_then_by_the_mount(
     assert curve[0]["displacement_mm"] == 0.0 and curve[0]["force_N"] < 0
     assert doc["max_force_N"] == max(row["force_N"] for row in curve) > 0
     assert doc["detached_at_mm"] > curve[-1]["displacement_mm"]
+    # every state in vertical balance: a press the mount did not take over would be far off
+    for row in curve:
+        _balanced(row)
 
 
 # the pull's production setting (uniform 2 mm, docs/performance.md "Pull-off"): design1 at 16 kPa,
