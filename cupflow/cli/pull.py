@@ -104,7 +104,7 @@ def pull_command(  # type: ignore[no-untyped-def]
     \b
     Example:
         cupflow pull --preset design1 --load 16 --mu 10 --direction normal --plot pull.png
-        cupflow pull --preset design1 --load 16 --press 1 --direction shear
+        cupflow pull --R 2.5 --W 1.3 --H1 1 --H2 3 --H3 2 --H4 1 --press 0.5 --direction shear
         cupflow pull --preset design1 --direction shear --mu 10 --json
     """
     design = design_from_kwargs(preset_name, options)

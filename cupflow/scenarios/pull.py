@@ -40,9 +40,9 @@ DIRECTIONS: dict[str, tuple[float, float, float]] = {"normal": (0.0, 0.0, 1.0), 
 DEFAULT_MAX_MM = 5.0
 DEFAULT_STEP_MM = 0.01
 
-#: The largest press (N) before the actuation: several times the attachment forces of the
-#: reference study's designs (at most about 1 N); a surgeon's push on a port-mounted tool is of
-#: that order, and far more would crush the cup's lip rather than preload it.
+#: The largest press (N) before the actuation, a bound on the input only: the reference study's
+#: designs close their chamber well below it (design1 at 0.5 N, docs/model.md "The press"), and
+#: the press's own check (``chamber_closed``, mount.idp) stops any push that closes it.
 MAX_PRESS_N = 5.0
 
 #: How a pull can end, in words (the script's codes; a Newton failure's codes are
@@ -75,7 +75,7 @@ class PullPoint:
     """One converged, sealed state of the pull.  Forces in N (the mount's force on the cup
     along the direction, the base's normal resultant), areas in mm^2 (undeformed): the lip's
     touching and slipping parts, and the wet part (the chamber's gas under the lifted lip), and
-    the chamber's opening projected on the substrate's plane;
+    the chamber's opening projected on the rigid plane;
     ``slide_mm``, the farthest a touching point of the lip has moved along the substrate's
     surface since the start (on the soft slab, relative to the slab's surface under it)."""
 
