@@ -41,7 +41,7 @@ DEFAULT_MAX_MM = 5.0
 DEFAULT_STEP_MM = 0.01
 
 #: The largest press (N) before the actuation, a bound on the input only: the reference study's
-#: designs close their chamber well below it (design1 at 0.5 N, docs/model.md "The press"), and
+#: designs close their chamber well below it (design1's at 0.5 N on the 2 mm mesh, docs/model.md "The press"), and
 #: the press's own check (``chamber_closed``, mount.idp) stops any push that closes it.
 MAX_PRESS_N = 5.0
 
