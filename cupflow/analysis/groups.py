@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TypeVar
 
@@ -387,22 +388,36 @@ def one_pull_setting(
     """
     if df.empty or df["mu"].isna().all():
         return df, None, ()
-    present = sorted(float(v) for v in df["mu"].dropna().unique())
-    listed = ", ".join(f"{v:g}" for v in present)
-    if mu is None:
-        if len(present) > 1:
-            raise SpecError(f"the {scenario} cases were pulled at mu {listed}; choose one with --mu.")
-        mu = present[0]
-    hits = [v for v in present if abs(v - mu) <= 1e-9 * max(1.0, abs(mu))]
-    if not hits:
-        raise SpecError(f"no {scenario} cases at mu {mu:g}; they were pulled at mu {listed}.")
+    hit = _pick(
+        df["mu"],
+        mu,
+        lambda v: f"{v:g}",
+        lambda listed: f"the {scenario} cases were pulled at mu {listed}; choose one with --mu.",
+        lambda m, listed: f"no {scenario} cases at mu {m:g}; they were pulled at mu {listed}.",
+    )
     notes = []
-    others = df[df["mu"] != hits[0]]
+    others = df[df["mu"] != hit]
     if len(others):
         notes.append(f"also in the file: {len(others)} {scenario} case(s) at another mu, left out; choose with --mu")
-    rows = df[df["mu"] == hits[0]]
-    rows, pressed, press_notes = _one_press(rows, scenario, hits[0], press)
-    notes.extend(press_notes)
+    rows = df[df["mu"] == hit]
+    # a file older than presses holds unpressed pulls
+    col = rows["press_N"].fillna(0.0) if "press_N" in rows else pd.Series(0.0, index=rows.index)
+    pressed = _pick(
+        col,
+        press,
+        lambda v: f"{v:g} N",
+        lambda listed: f"the {scenario} cases at mu {hit:g} were pressed on with {listed}; choose one with --press.",
+        lambda p, listed: (
+            f"no {scenario} cases at mu {hit:g} pressed on with {p:g} N; they were pressed with {listed}."
+        ),
+    )
+    keep = col == pressed
+    if (~keep).any():
+        notes.append(
+            f"also in the file: {int((~keep).sum())} {scenario} case(s) at mu {hit:g} with another press, left out; "
+            "choose with --press"
+        )
+    rows = rows[keep]
     walks = (
         rows.assign(ok=rows["status"] == "ok")
         .groupby(["pull_step_mm", "max_pull_mm"], dropna=False)["ok"]
@@ -415,40 +430,34 @@ def one_pull_setting(
     step, travel = walks["pull_step_mm"].iloc[0], walks["max_pull_mm"].iloc[0]
     for _, w in walks.iloc[1:].iterrows():
         notes.append(
-            f"also in the file: {int(w['size'])} {scenario} case(s) at mu {hits[0]:g} pulled to "
+            f"also in the file: {int(w['size'])} {scenario} case(s) at mu {hit:g} pulled to "
             f"{w['max_pull_mm']:g} mm in first steps of {w['pull_step_mm']:g} mm, left out (the finest step, "
             "then the longest travel, is taken)"
         )
     chosen = rows[(rows["pull_step_mm"] == step) & (rows["max_pull_mm"] == travel)]
-    return chosen, PullSettings(float(hits[0]), float(travel), float(step), pressed), tuple(notes)
+    return chosen, PullSettings(float(hit), float(travel), float(step), pressed), tuple(notes)
 
 
-def _one_press(
-    rows: pd.DataFrame, scenario: str, mu: float, press: float | None
-) -> tuple[pd.DataFrame, float, list[str]]:
-    """The rows of one press (N; a file older than presses: 0), the press, notes on the others."""
-    col = rows["press_N"].fillna(0.0) if "press_N" in rows else pd.Series(0.0, index=rows.index)
-    present = sorted(float(v) for v in col.unique())
-    listed = ", ".join(f"{v:g} N" for v in present)
-    if press is None:
+def _pick(
+    col: pd.Series,
+    wanted: float | None,
+    name: Callable[[float], str],
+    several: Callable[[str], str],
+    missing: Callable[[float, str], str],
+) -> float:
+    """The value of ``col`` a pull setting takes: ``wanted`` (to 1e-9 relative), or the only one
+    present.  Several present and none wanted, or the wanted one absent, are refused with
+    ``several(listed)`` and ``missing(wanted, listed)``, ``listed`` the present values by ``name``."""
+    present = sorted(float(v) for v in col.dropna().unique())
+    listed = ", ".join(name(v) for v in present)
+    if wanted is None:
         if len(present) > 1:
-            raise SpecError(
-                f"the {scenario} cases at mu {mu:g} were pressed on with {listed}; choose one with --press."
-            )
-        press = present[0] if present else 0.0
-    hits = [v for v in present if abs(v - press) <= 1e-9 * max(1.0, abs(press))]
+            raise SpecError(several(listed))
+        wanted = present[0]
+    hits = [v for v in present if abs(v - wanted) <= 1e-9 * max(1.0, abs(wanted))]
     if not hits:
-        raise SpecError(
-            f"no {scenario} cases at mu {mu:g} pressed on with {press:g} N; they were pressed with {listed}."
-        )
-    keep = col == hits[0]
-    notes = []
-    if (~keep).any():
-        notes.append(
-            f"also in the file: {int((~keep).sum())} {scenario} case(s) at mu {mu:g} with another press, left out; "
-            "choose with --press"
-        )
-    return rows[keep], hits[0], notes
+        raise SpecError(missing(wanted, listed))
+    return hits[0]
 
 
 def pull_scenario(df: pd.DataFrame) -> str:

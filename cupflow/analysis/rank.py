@@ -77,12 +77,12 @@ def selection(
         for name, value in given.items():
             if value is not None and value != getattr(data, name):
                 raise SpecError(f"{name} {value!r} differs from the selection's, {getattr(data, name)!r}.")
-        if mu is not None and (data.pull is None or abs(data.pull.mu - mu) > 1e-9 * max(1.0, abs(mu))):
-            settings = None if data.pull is None else pull_columns(data.pull)
-            raise SpecError(f"mu {mu:g} differs from the selection's pull settings, {settings!r}.")
-        if press is not None and (data.pull is None or abs(data.pull.press_N - press) > 1e-9 * max(1.0, abs(press))):
-            settings = None if data.pull is None else pull_columns(data.pull)
-            raise SpecError(f"press {press:g} N differs from the selection's pull settings, {settings!r}.")
+        settings = None if data.pull is None else pull_columns(data.pull)
+        for setting, wanted, unit, column in (("mu", mu, "", "mu"), ("press", press, " N", "press_N")):
+            if wanted is None:
+                continue
+            if settings is None or abs(settings[column] - wanted) > 1e-9 * max(1.0, abs(wanted)):
+                raise SpecError(f"{setting} {wanted:g}{unit} differs from the selection's pull settings, {settings!r}.")
         return data
     return choose(
         data, substrate=substrate, fidelity=fidelity, mesh=mesh, scenario=scenario or "attachment", mu=mu, press=press
