@@ -40,9 +40,9 @@ DIRECTIONS: dict[str, tuple[float, float, float]] = {"normal": (0.0, 0.0, 1.0), 
 DEFAULT_MAX_MM = 5.0
 DEFAULT_STEP_MM = 0.01
 
-#: The largest press (N) before the actuation, a bound on the input only: the reference study's
-#: designs close their chamber well below it (design1's at 0.5 N on the 2 mm mesh, docs/model.md "The press"), and
-#: the press's own check (``chamber_closed``, mount.idp) stops any push that closes it.
+#: The largest press (N) before the actuation, a bound on the input only: design1's chamber
+#: closes at a tenth of it on the 2 mm mesh (docs/model.md, "The press"), and the press's own
+#: check (``chamber_closed``, mount.idp) stops any push that closes the chamber.
 MAX_PRESS_N = 5.0
 
 #: How a pull can end, in words (the script's codes; a Newton failure's codes are
@@ -271,6 +271,8 @@ def pull(
 def _from_record(
     report: Any, direction: str, load: float, mu: float, substrate: Substrate, press_N: float = 0.0
 ) -> Pull:
+    from cupflow.fidelities.hyperelastic.parse import REASONS
+
     rec = report.record
     attached = report.results[0]
     curve = []
@@ -299,15 +301,11 @@ def _from_record(
     held = _positive(end.get("held_mu"))
     slid_open = _positive(end.get("lost_mu"))
     if reason == "friction_hold" and isinstance(end.get("release_mu"), float):
-        from cupflow.fidelities.hyperelastic.parse import REASONS
-
         code = str(end.get("release_code", ""))
         detail = f"stopped at mu {end['release_mu']:g}: {REASONS.get(code, code)}"
         if held is not None:
             detail += f"; the lip held at mu {held:.3g}"
     if reason == "press_failed":
-        from cupflow.fidelities.hyperelastic.parse import REASONS
-
         code = str(end.get("press_code", ""))
         detail = REASONS.get(code, code)
     if reason == "not_attached" and slid_open is not None:
