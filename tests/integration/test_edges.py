@@ -317,7 +317,7 @@ class _FakeRuns:
         self.meshes: list[float | None] = []
         self.dp_min: list[float | None] = []
         self.forecasts: list[float] = []
-        self.dp_max: list[float | None] = []
+        self.dp2_max: list[float | None] = []
 
     def mesh(self, design, path, **kw):
         from cupflow.mesh.gmsh import MeshInfo
@@ -332,7 +332,7 @@ class _FakeRuns:
 
         self.calls.append((fidelity.rim_size, list(loads)))
         self.dp_min.append(None if options is None else options.dp_min)
-        self.dp_max.append(None if options is None else options.dp_max)
+        self.dp2_max.append(None if options is None else options.dp2_max)
         fallback = fidelity.rim_fallback is None
         out = []
         for p in loads:
@@ -410,10 +410,10 @@ def test_a_rim_forecast_to_fold_goes_to_the_coarser_rim_at_once(fake_runs, tmp_p
     report = solve(DESIGN, [2.0, 9.0, 16.0], fidelity=FALLBACK, workdir=tmp_path)
     assert fake.meshes == [0.25]  # no first mesh: one mesh, one walk
     assert fake.calls == [(0.25, [2.0, 9.0, 16.0])]
-    # the walk's own smallest step (no first run to give up early), its steps capped
-    from cupflow.fidelities.hyperelastic.solve import FORECAST_DP_MAX
+    # the walk's own smallest step (no first run to give up early), its steps capped in p^2
+    from cupflow.fidelities.hyperelastic.solve import FORECAST_DP2_MAX
 
-    assert fake.dp_min == [NewtonOptions().dp_min] and fake.dp_max == [FORECAST_DP_MAX]
+    assert fake.dp_min == [NewtonOptions().dp_min] and fake.dp2_max == [FORECAST_DP2_MAX]
     assert [r.F_N for r in report.results] == [4.0, 18.0, 32.0]
     for r in report.results:
         facts = r.extras["rim_fallback"]

@@ -256,6 +256,24 @@ def test_a_step_that_inverts_is_cut_and_a_walk_stopped_early_names_its_step(bloc
 
 
 @pytest.mark.freefem
+def test_a_cap_on_the_load_square_walks_in_equal_parts_of_p2(block: Path, tmp_path: Path) -> None:
+    """The block squeezed by 40 kPa in one step asked for, with at most 500 kPa^2 a step: four
+    steps, 0 -> 20 -> 28.28 -> 34.64 -> 40 kPa, each adding 400 kPa^2, and the closed form at the
+    end (the walk of a rim forecast to fold, FORECAST_DP2_MAX)."""
+    p = 40.0
+    walk = NewtonOptions(dp_init=p, dp_max=p, dp2_max=500.0)
+    rep = solve_block(block, p, tmp_path, probes=[CORNER], options=walk)
+    steps = rep.record.steps  # type: ignore[attr-defined]
+    assert [s[3] for s in steps] == ["ok"] * 4
+    for s in steps:
+        assert s[2] ** 2 - s[1] ** 2 == pytest.approx(p**2 / 4, rel=1e-9)
+    assert steps[-1][2] == pytest.approx(p, rel=1e-12)
+    l1, _l2 = uniaxial_stretches(-p)
+    ux = rep.record.probes[0][0][0]  # type: ignore[attr-defined]
+    assert ux == pytest.approx(2.0 * (l1 - 1), rel=1e-6)
+
+
+@pytest.mark.freefem
 def test_newton_converges_quadratically_block(block: Path, tmp_path: Path) -> None:
     rep = solve_block(
         block,

@@ -20,6 +20,10 @@ class NewtonOptions:
     dp_init: float = 4.0  # first load step (kPa)
     dp_min: float = 0.01  # smallest load step before the case fails
     dp_max: float = 16.0
+    # the largest step in the load's square (kPa^2), 0 = none: a walk whose rim is forecast to
+    # fold (FORECAST_DP2_MAX) takes its steps even in p^2, long where the deformation is still
+    # small and shorter as the large-deformation terms, which grow with p^2, take over
+    dp2_max: float = 0.0
     grow: float = 1.5  # step growth after an easy step
     easy_iterations: int = 4  # a step converged in this many iterations or fewer is easy
     easy_tangents: int = 2  # with Broyden: a step converged on this many tangents or fewer is easy
@@ -121,6 +125,9 @@ class NewtonOptions:
             raise RenderError(
                 f"Newton option krylov_side = {self.krylov_side!r} is unknown; pick one of {', '.join(KRYLOV_SIDES)}."
             )
+        d2 = self.dp2_max
+        if isinstance(d2, bool) or not isinstance(d2, (int, float)) or not math.isfinite(d2) or d2 < 0:
+            raise RenderError(f"Newton option dp2_max = {d2!r} must be a number >= 0 (0: no cap).")
         if self.dp_min > self.dp_init or self.dp_init > self.dp_max:
             raise RenderError("Newton options need dp_min <= dp_init <= dp_max.")
         if not isinstance(self.symmetric, (bool, type(None))) or not isinstance(self.predictor, bool):

@@ -293,7 +293,7 @@ def _forecast_fold(
     says so in ``extras["rim_fallback"]``, with the forecast as its first reason."""
     rim = float(fidelity.rim_fallback or 0.0)
     fid, sub, keep_sub, info = _coarser_rim(design, substrate, fidelity, wd, keep)
-    walk = replace(NewtonOptions(), dp_max=FORECAST_DP_MAX)
+    walk = replace(NewtonOptions(), dp2_max=FORECAST_DP2_MAX)
     report = _run_mesh(design, substrate, loads, fid, sub, info, keep_sub, templates, timeout, t0, walk)
     facts = _fallback_facts(rim, ahead.reason(), report, forecast=ahead.to_dict())
     for r in report.results:
@@ -368,11 +368,11 @@ FOLD_CODES = frozenset({"inversion", "diverged", "maxit", "step_budget"})
 FOLD_DP_KPA = 2.0
 
 
-#: The largest load step (kPa) of a fold forecast's walk on the coarser rim: a 7 kPa step from 9
-#: kPa inverts an element there and is cut, and the cut step costs more than a step cap.  design1
-#: alone, `benchmarks/solve_one.py`: 277.6 s uncapped (0 -> 2 -> 9, 9 -> 16 cut to 12.5 -> 16),
-#: 221.6 s at 5 kPa (0 -> 2 -> 7 -> 9 -> 14 -> 16, every step in 4 iterations), the same F.
-FORECAST_DP_MAX = 5.0
+#: The largest step in p^2 (kPa^2) of a fold forecast's walk on the coarser rim.  A 7 kPa step
+#: from 9 kPa inverts an element there and is cut, and a cut step costs more than a cap; 2 -> 9
+#: kPa (77 kPa^2) converges.  120 walks 0 -> 2 -> 9 -> 12.98 -> 16 kPa (docs/performance.md, "The
+#: hyperelastic production setting").
+FORECAST_DP2_MAX = 120.0
 
 
 #: The folder of the rim fallback's mesh and run, inside the design's work folder (and ``keep``).
