@@ -273,6 +273,13 @@ def test_a_cap_on_the_load_square_walks_in_equal_parts_of_p2(block: Path, tmp_pa
     assert ux == pytest.approx(2.0 * (l1 - 1), rel=1e-6)
 
 
+def test_a_cap_on_the_load_square_is_a_number_at_least_zero() -> None:
+    for bad in (-1.0, float("nan"), float("inf"), True, "120"):
+        with pytest.raises(RenderError, match=r"dp2_max \(0: no cap\) = .* must be a number at least 0"):
+            NewtonOptions(dp2_max=bad).check()  # type: ignore[arg-type]
+    NewtonOptions(dp2_max=0.0).check()
+
+
 @pytest.mark.freefem
 def test_newton_converges_quadratically_block(block: Path, tmp_path: Path) -> None:
     rep = solve_block(

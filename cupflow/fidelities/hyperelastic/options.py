@@ -125,9 +125,7 @@ class NewtonOptions:
             raise RenderError(
                 f"Newton option krylov_side = {self.krylov_side!r} is unknown; pick one of {', '.join(KRYLOV_SIDES)}."
             )
-        d2 = self.dp2_max
-        if isinstance(d2, bool) or not isinstance(d2, (int, float)) or not math.isfinite(d2) or d2 < 0:
-            raise RenderError(f"Newton option dp2_max = {d2!r} must be a number >= 0 (0: no cap).")
+        _check_number("Newton option dp2_max (0: no cap)", self.dp2_max, low=0.0, strict=False)
         if self.dp_min > self.dp_init or self.dp_init > self.dp_max:
             raise RenderError("Newton options need dp_min <= dp_init <= dp_max.")
         if not isinstance(self.symmetric, (bool, type(None))) or not isinstance(self.predictor, bool):
