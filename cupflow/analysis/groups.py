@@ -21,7 +21,7 @@ import pandas as pd
 from cupflow.errors import SpecError
 from cupflow.model.design import DESIGN_COLUMNS
 from cupflow.model.fidelity import SETTINGS, mesh_label
-from cupflow.model.ids import PULLS, PullSettings, force_column
+from cupflow.model.ids import PULLS, PullSettings, force_column, pressed_words
 
 #: Fidelities, most accurate first.
 FIDELITY_ORDER = ("hyperelastic", "linear")
@@ -205,10 +205,9 @@ class Selection:
         ("" for the other scenarios)."""
         if self.pull is None:
             return ""
-        pressed = f", pressed on with {self.pull.press_N:g} N" if self.pull.press_N else ""
         return (
-            f"{PULLS[self.scenario]} pull at mu {self.pull.mu:g}{pressed} (to {self.pull.max_mm:g} mm, "
-            f"first step {self.pull.step_mm:g} mm)"
+            f"{PULLS[self.scenario]} pull at mu {self.pull.mu:g}{pressed_words(self.pull.press_N)} "
+            f"(to {self.pull.max_mm:g} mm, first step {self.pull.step_mm:g} mm)"
         )
 
     @property

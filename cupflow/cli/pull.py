@@ -19,7 +19,7 @@ from cupflow.cli.common import (
 )
 from cupflow.fidelities.hyperelastic.options import DEFAULT_MU
 from cupflow.model.design import DEFAULT_LOADS
-from cupflow.model.ids import PULL_HELD
+from cupflow.model.ids import PULL_HELD, pressed_words
 from cupflow.scenarios.pull import (
     DEFAULT_MAX_MM,
     DEFAULT_STEP_MM,
@@ -120,10 +120,9 @@ def pull_command(  # type: ignore[no-untyped-def]
     else:
         _echo(design.label(), fid.describe(), result)
     if plot_path is not None:
-        pressed = f", pressed on with {press:g} N" if press else ""
         title = (
-            f"{design.label()}: {direction} pull at {load:g} kPa, mu {mu:g}{pressed}, {sub.kind} substrate\n"
-            f"{fid.describe()}"
+            f"{design.label()}: {direction} pull at {load:g} kPa, mu {mu:g}{pressed_words(press)}, "
+            f"{sub.kind} substrate\n{fid.describe()}"
         )
         out = plot_pull(result, title, plot_path, dpi=dpi)
         if not as_json:

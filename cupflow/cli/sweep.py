@@ -15,7 +15,7 @@ from cupflow.errors import DesignError
 from cupflow.fidelities.hyperelastic.options import DEFAULT_MU
 from cupflow.model.design import Study, load_study
 from cupflow.model.fidelity import FIDELITIES, SCREENING, Fidelity, parse_sizes
-from cupflow.model.ids import PULLS, SCENARIOS, force_column
+from cupflow.model.ids import PULLS, SCENARIOS, force_column, pressed_words
 from cupflow.scenarios.envelope import DEFAULT_MAX_LOAD_KPA, DEFAULT_STEP_KPA
 from cupflow.scenarios.pull import DEFAULT_MAX_MM, DEFAULT_STEP_MM
 from cupflow.store.hdf5 import is_foreign
@@ -440,7 +440,7 @@ def _scenario_text(plan: Plan) -> str:
         return (
             f", {plan.scenario} scenario: each design actuated to each load, then its mount pulled "
             f"{PULLS[plan.scenario]} until it lets go or has moved {s.max_mm:g} mm (first step {s.step_mm:g} mm, "
-            f"mu {s.mu:g}{f', pressed on with {s.press_N:g} N' if s.press_N else ''}), one job per design and load"
+            f"mu {s.mu:g}{pressed_words(s.press_N)}), one job per design and load"
         )
     return f", {plan.scenario} scenario" if plan.scenario != "attachment" else ""
 

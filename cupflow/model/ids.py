@@ -60,6 +60,11 @@ class PullSettings:
         return out
 
 
+def pressed_words(press_N: float) -> str:
+    """How a pull's description names its press: ", pressed on with N N", or "" for none."""
+    return f", pressed on with {press_N:g} N" if press_N else ""
+
+
 #: Hex digits kept from the SHA-256 digest (64 bits: collisions are negligible
 #: for any sweep of fewer than ~10^8 cases).
 ID_LENGTH = 16
