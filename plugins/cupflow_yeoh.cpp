@@ -129,8 +129,8 @@ struct Model {
   // where each tetrahedron's entries sit in the pattern's values, so that an assembly scatters
   // without a search (blocked unknowns only): per element, per row a of its nd, the position of
   // each of its 10 node blocks (the first of three consecutive columns) and, P2/P1, of each of
-  // its 4 pressures; -1 above the diagonal of a half pattern.  A search per block was about half
-  // of a tangent's assembly.
+  // its 4 pressures; -1 above the diagonal of a half pattern.  A search per block and row was
+  // about 40 % of a tangent's assembly.
   int slotsPerRow = 0;
   vector< int > slot;
 };
@@ -760,34 +760,6 @@ inline long whereOrStop(int r, int c) {
 // Add an element matrix ke (n x n local, row stride ld) at unknowns dk into the pattern's values.
 // When a node's three components are consecutive unknowns (FreeFEM numbers [P2, P2, P2] node by
 // node), one search finds the three columns of a node block.
-// Add tetrahedron k's element matrix (nd x nd, row stride ld) by model.slot: the sums scatter's
-// search gives, in the same order.
-void scatterElement(long k, const double *ke, int ld, int half, vector< double > &val) {
-  const int nd = model.nd, nb = model.slotsPerRow;
-  const int *dk = &model.dof[nd * k];
-  const int *sk = &model.slot[size_t(k) * nd * nb];
-  for (int a = 0; a < nd; ++a) {
-    const int r = dk[a];
-    const double *row = ke + ld * a;
-    const int *sa = sk + a * nb;
-    for (int j = 0; j < nb; ++j) {
-      const int b = j < kNodes ? 3 * j : 30 + j - kNodes, c = dk[b];
-      if (half && c > r) continue;
-      double *v = &val[sa[j]];
-      if (j >= kNodes) {
-        v[0] += row[b];
-      } else if (!half || c + 2 <= r) {
-        v[0] += row[b];
-        v[1] += row[b + 1];
-        v[2] += row[b + 2];
-      } else {
-        for (int kk = 0; kk < 3; ++kk)
-          if (c + kk <= r) v[kk] += row[b + kk];
-      }
-    }
-  }
-}
-
 void scatter(const int *dk, int n, const double *ke, int ld, int half, vector< double > &val, int nodeUnknowns = 30) {
   for (int a = 0; a < n; ++a) {
     const int r = dk[a];
@@ -811,6 +783,34 @@ void scatter(const int *dk, int n, const double *ke, int ld, int half, vector< d
       } else {
         if (!(half && c > r)) val[whereOrStop(r, c)] += row[b];
         ++b;
+      }
+    }
+  }
+}
+
+// Add tetrahedron k's element matrix (nd x nd, row stride ld) by model.slot: the sums scatter's
+// search gives, in the same order.
+void scatterElement(long k, const double *ke, int ld, int half, vector< double > &val) {
+  const int nd = model.nd, nb = model.slotsPerRow;
+  const int *dk = &model.dof[nd * k];
+  const int *sk = &model.slot[size_t(k) * nd * nb];
+  for (int a = 0; a < nd; ++a) {
+    const int r = dk[a];
+    const double *row = ke + ld * a;
+    const int *sa = sk + a * nb;
+    for (int j = 0; j < nb; ++j) {
+      const int b = j < kNodes ? 3 * j : 30 + j - kNodes, c = dk[b];
+      if (half && c > r) continue;
+      double *v = &val[sa[j]];
+      if (j >= kNodes) {
+        v[0] += row[b];
+      } else if (!half || c + 2 <= r) {
+        v[0] += row[b];
+        v[1] += row[b + 1];
+        v[2] += row[b + 2];
+      } else {
+        for (int kk = 0; kk < 3; ++kk)
+          if (c + kk <= r) v[kk] += row[b + kk];
       }
     }
   }
