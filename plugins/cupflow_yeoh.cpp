@@ -129,9 +129,8 @@ struct Model {
   // where each tetrahedron's entries sit in the pattern's values, so that an assembly scatters
   // without a search (blocked unknowns only): per element, per row a of its nd, the position of
   // each of its 10 node blocks (the first of three consecutive columns) and, P2/P1, of each of
-  // its 4 pressures; -1 above the diagonal of a half pattern.  A search per block and row was
-  // about 40 % of a tangent's assembly.
-  int slotsPerRow = 0;
+  // its 4 pressures; -1 above the diagonal of a half pattern; empty where scatter searches.  A
+  // search per block and row was about 40 % of a tangent's assembly.
   vector< int > slot;
 };
 Model model;
@@ -676,16 +675,30 @@ double yeohResidual(KN< double > *const &pu, KN< double > *const &pR, KN< double
 }
 
 // ---- tangent -------------------------------------------------------------------------
-long where(int r, int c);
+inline long where(int r, int c) {
+  const int *b = &model.cols[model.rowp[r]], *e = &model.cols[model.rowp[r + 1]];
+  const int cb = c + model.colBase;
+  const int *f = lower_bound(b, e, cb);
+  if (f == e || *f != cb) return -1;
+  return long(f - &model.cols[0]);
+}
+
+inline long whereOrStop(int r, int c) {
+  const long at = where(r, c);
+  if (at < 0) refuse("internal: an element entry is outside the pattern.");
+  return at;
+}
+
+// the slots a row of tetrahedron k has in model.slot: its 10 node blocks and, P2/P1, its 4 pressures
+inline int slotsPerRow( ) { return kNodes + (model.mixed ? 4 : 0); }
 
 // model.slot for the pattern just built (nothing when the unknowns are not blocked, or the
 // values' positions do not fit an int: scatter then searches)
 void buildSlots( ) {
   model.slot.clear( );
   model.slot.shrink_to_fit( );
-  model.slotsPerRow = 0;
   if (!model.blocked || model.cols.size( ) >= size_t(INT_MAX)) return;
-  const int nd = model.nd, nb = kNodes + (model.mixed ? 4 : 0);
+  const int nd = model.nd, nb = slotsPerRow( );
   model.slot.assign(size_t(model.nt) * nd * nb, -1);
   for (long k = 0; k < model.nt; ++k) {
     const int *dk = &model.dof[nd * k];
@@ -693,13 +706,9 @@ void buildSlots( ) {
     for (int a = 0; a < nd; ++a)
       for (int j = 0; j < nb; ++j) {
         const int c = dk[j < kNodes ? 3 * j : 30 + j - kNodes];
-        if (model.patternHalf && c > dk[a]) continue;
-        const long at = where(dk[a], c);
-        if (at < 0) refuse("internal: an element entry is outside the pattern.");
-        sk[a * nb + j] = int(at);
+        if (!(model.patternHalf && c > dk[a])) sk[a * nb + j] = int(whereOrStop(dk[a], c));
       }
   }
-  model.slotsPerRow = nb;
 }
 
 void buildPattern(int half, int base) {
@@ -743,74 +752,36 @@ void buildPattern(int half, int base) {
   buildSlots( );
 }
 
-long where(int r, int c) {
-  const int *b = &model.cols[model.rowp[r]], *e = &model.cols[model.rowp[r + 1]];
-  const int cb = c + model.colBase;
-  const int *f = lower_bound(b, e, cb);
-  if (f == e || *f != cb) return -1;
-  return long(f - &model.cols[0]);
-}
-
-inline long whereOrStop(int r, int c) {
-  const long at = where(r, c);
-  if (at < 0) refuse("internal: an element entry is outside the pattern.");
-  return at;
-}
-
 // Add an element matrix ke (n x n local, row stride ld) at unknowns dk into the pattern's values.
 // When a node's three components are consecutive unknowns (FreeFEM numbers [P2, P2, P2] node by
-// node), one search finds the three columns of a node block.
-void scatter(const int *dk, int n, const double *ke, int ld, int half, vector< double > &val, int nodeUnknowns = 30) {
+// node), one search finds the three columns of a node block; a tetrahedron's slots (its rows of
+// model.slot) give the places without a search.
+void scatter(const int *dk, int n, const double *ke, int ld, int half, vector< double > &val, int nodeUnknowns = 30,
+             const int *slots = nullptr) {
+  const int nb = slotsPerRow( );
   for (int a = 0; a < n; ++a) {
     const int r = dk[a];
     const double *row = ke + ld * a;
     for (int b = 0; b < n;) {
       const int c = dk[b];
       const bool block = model.blocked && b < nodeUnknowns && b % 3 == 0;
+      const bool kept = !(half && c > r);
+      const long at = !kept ? -1 : slots ? slots[a * nb + (block ? b / 3 : kNodes + b - 30)] : whereOrStop(r, c);
       if (block) {
-        if (!(half && c > r)) {
+        if (kept) {
           if (!half || c + 2 <= r) {
-            const long at = whereOrStop(r, c);
             val[at] += row[b];
             val[at + 1] += row[b + 1];
             val[at + 2] += row[b + 2];
           } else {
             for (int kk = 0; kk < 3; ++kk)
-              if (c + kk <= r) val[whereOrStop(r, c + kk)] += row[b + kk];
+              if (c + kk <= r) val[at + kk] += row[b + kk];
           }
         }
         b += 3;
       } else {
-        if (!(half && c > r)) val[whereOrStop(r, c)] += row[b];
+        if (kept) val[at] += row[b];
         ++b;
-      }
-    }
-  }
-}
-
-// Add tetrahedron k's element matrix (nd x nd, row stride ld) by model.slot: the sums scatter's
-// search gives, in the same order.
-void scatterElement(long k, const double *ke, int ld, int half, vector< double > &val) {
-  const int nd = model.nd, nb = model.slotsPerRow;
-  const int *dk = &model.dof[nd * k];
-  const int *sk = &model.slot[size_t(k) * nd * nb];
-  for (int a = 0; a < nd; ++a) {
-    const int r = dk[a];
-    const double *row = ke + ld * a;
-    const int *sa = sk + a * nb;
-    for (int j = 0; j < nb; ++j) {
-      const int b = j < kNodes ? 3 * j : 30 + j - kNodes, c = dk[b];
-      if (half && c > r) continue;
-      double *v = &val[sa[j]];
-      if (j >= kNodes) {
-        v[0] += row[b];
-      } else if (!half || c + 2 <= r) {
-        v[0] += row[b];
-        v[1] += row[b + 1];
-        v[2] += row[b + 2];
-      } else {
-        for (int kk = 0; kk < 3; ++kk)
-          if (c + kk <= r) v[kk] += row[b + kk];
       }
     }
   }
@@ -1262,10 +1233,9 @@ void assembleTangent(const KN< double > &u, const double pw[2], int half, vector
     if (model.mixed)
       for (int a = 30; a < 34; ++a)
         for (int b = 0; b < 30; ++b) ke[b][a] = ke[a][b];
-    if (model.slotsPerRow && half == model.patternHalf)
-      scatterElement(k, &ke[0][0], 34, half, val);
-    else
-      scatter(&model.dof[nd * k], nd, &ke[0][0], 34, half, val);
+    const bool slotted = !model.slot.empty( ) && half == model.patternHalf;
+    scatter(&model.dof[nd * k], nd, &ke[0][0], 34, half, val, 30,
+            slotted ? &model.slot[size_t(k) * nd * slotsPerRow( )] : nullptr);
   }
   wallTangent(u, val, half, pw);
   if (pen.on) contactTangent(u, val, half);
