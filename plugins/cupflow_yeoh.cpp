@@ -25,6 +25,7 @@
 //   yeohContactState(u[], out);                     // the contact's resultants and areas (11 values)
 //   yeohMates(m);                                   // a split interface: each base unknown's slab twin
 //   real minJ = yeohMinJ(u[]);                      // smallest det F at the quadrature points
+//   yeohMinJAt(u[], out);                           // out = [that det F, x, y, z of its point]
 //   yeohResidual(u[], R, [pin, dPc]);               // R += int P : grad v (+ int q (J - 1 - p/kappa))
 //                                                   //      + pin int_channel m.v + dPc int_chamber m.v
 //   yeohTangent(u[], K, [pin, dPc]);                // K += their tangent, in place
@@ -608,8 +609,12 @@ double yeohVolume(KN< double > *const &pu, const long &which) {
 }
 
 // ---- smallest det F ----------------------------------------------------------------
-double minJ(const KN< double > &u) {
+// The smallest det F over the quadrature points, NaN if any is NaN; at, when given, gets the
+// undeformed position of its point (where a fold or a crease sits when the walk stops).
+double minJ(const KN< double > &u, double at[3] = nullptr) {
   double mn = 1e300;
+  long kMin = -1;
+  double lamMin[4] = {0., 0., 0., 0.};
   double ue[34], g[kNodes][3], lam[4], F[3][3];
   for (long k = 0; k < model.nt; ++k) {
     gather(k, u, ue);
@@ -618,7 +623,17 @@ double minJ(const KN< double > &u) {
       deformation(ue, g, F);
       const double J = det3(F);
       if (std::isnan(J)) return nan("");
-      mn = min(mn, J);
+      if (J < mn) {
+        mn = J;
+        kMin = k;
+        std::copy(lam, lam + 4, lamMin);
+      }
+    }
+  }
+  if (at && kMin >= 0) {
+    for (int d = 0; d < 3; ++d) {
+      at[d] = 0.;
+      for (int a = 0; a < 4; ++a) at[d] += lamMin[a] * xVertex(kMin, a, d);
     }
   }
   return mn;
@@ -627,6 +642,15 @@ double minJ(const KN< double > &u) {
 double yeohMinJ(KN< double > *const &u) {
   needReady(*u);
   return minJ(*u);
+}
+
+double yeohMinJAt(KN< double > *const &u, KN< double > *const &out) {
+  needReady(*u);
+  if (out->N( ) != 4) refuse("yeohMinJAt's output must hold 4 values.");
+  double at[3] = {nan(""), nan(""), nan("")};
+  (*out)[0] = minJ(*u, at);
+  for (int d = 0; d < 3; ++d) (*out)[1 + d] = at[d];
+  return (*out)[0];
 }
 
 // the base's contact with the plane (below): on, and its residual
@@ -1508,6 +1532,7 @@ static void Load_Init( ) {
              new OneOperator7_< double, const Mesh3 *, KN< long > *, KN< double > *, KN< double > *, KN< long > *,
                                 KN< double > *, KN< double > * >(yeohSetup));
   Global.Add("yeohMinJ", "(", new OneOperator1_< double, KN< double > * >(yeohMinJ));
+  Global.Add("yeohMinJAt", "(", new OneOperator2_< double, KN< double > *, KN< double > * >(yeohMinJAt));
   Global.Add("yeohWalls", "(", new OneOperator2_< double, const Mesh3 *, KN< long > * >(yeohWalls));
   Global.Add("yeohWet", "(", new OneOperator1_< double, KN< double > * >(yeohWet));
   Global.Add("yeohContact", "(", new OneOperator1_< double, KN< double > * >(yeohContact));

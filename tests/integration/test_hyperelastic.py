@@ -376,6 +376,10 @@ def test_limit_point_is_reported_not_a_number(tmp_path: Path) -> None:
     assert r30.status == "failed" and r30.dV_mm3 is None and r30.F_N is None
     assert r30.extras["reason_code"] == "limit_point", r30.reason
     assert 27.0 < r30.extras["last_converged_p_in_kPa"] < 30.0
+    # the reason says where the last converged state's smallest det F sits: in the sphere's wall
+    x, y, z = r30.extras["min_detF_at_mm"]
+    assert 5.0 - 1e-9 <= (x * x + y * y + z * z) ** 0.5 <= 10.0 + 1e-9
+    assert "smallest det F" in r30.reason and f"({x:.2f}, {y:.2f}, {z:.2f}) mm" in r30.reason
     assert r31.status == "failed" and r31.F_N is None and "earlier load" in r31.reason
 
 
@@ -491,10 +495,13 @@ def test_failed_records_carry_no_numbers(tmp_path: Path) -> None:
         "unknowns 10\n"
         "load 0 p_in 2 converged 1 reason ok iterations 4 steps 1 residual 1e-12 residual_V 0 min_detF 0.9 "
         "dV 0.3 dP -0.06 Vchamber 490 dVchannel 5 slope_channel 2\n"
+        "min_detF_at 0 0.9 1.5 -2.25 0\n"
         "load 1 p_in 9 converged 0 reason inversion last_p 7.5 iterations 30 steps 9 residual 3 min_detF -0.1 "
         "slope_channel 5 slope_channel0 2\n"
+        "min_detF_at 1 0.31 0.25 9.064 0.117\n"
         "load 2 p_in 16 converged 0 reason not_reached last_p 7.5 iterations 0 steps 0 residual 3 min_detF -0.1 "
         "slope_channel 5 slope_channel0 2\n"
+        "min_detF_at 2 0.31 0.25 9.064 0.117\n"
         "status done\n"
     )
     rec = parse_result(res)
@@ -503,7 +510,11 @@ def test_failed_records_carry_no_numbers(tmp_path: Path) -> None:
     for r in out[1:]:
         assert r.status == "failed" and r.dV_mm3 is None and r.dP_kPa is None and r.F_N is None
     assert "inverted" in out[1].reason and "7.5" in out[1].reason
-    assert "earlier load" in out[2].reason
+    # a failed load says where the last converged state's smallest det F sits; a load not reached
+    # says only that (the place is its predecessor's)
+    assert out[0].extras["min_detF_at_mm"] == [1.5, -2.25, 0.0]
+    assert "smallest det F 0.31 at (0.25, 9.06, 0.12) mm" in out[1].reason
+    assert "earlier load" in out[2].reason and "det F" not in out[2].reason
     assert out[3].reason == "missing"
 
 

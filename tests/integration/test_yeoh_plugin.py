@@ -65,6 +65,8 @@ def _same(a, b, rel: float = 1e-10) -> None:  # type: ignore[no-untyped-def]
         # the chamber's volume by the z-form and by the full form (the plugin's yeohVolume 1 and 2)
         for name in ("Vchamber", "Vchamber_full"):
             assert rb.extras[name] == pytest.approx(ra.extras[name], rel=1e-12), name
+        # where the smallest det F sits: the plugin's point against FreeFEM's quadrature space's
+        assert rb.extras["min_detF_at_mm"] == pytest.approx(ra.extras["min_detF_at_mm"], abs=1e-9)
     assert b.timings["tangents"] == a.timings["tangents"]
     assert b.timings["broyden_steps"] == a.timings["broyden_steps"]
 

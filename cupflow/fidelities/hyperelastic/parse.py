@@ -65,6 +65,9 @@ class RunRecord:
     # (record index, node, x, y, gap (mm; above the plane or the slab's twin node), touching)
     contact_loads: dict[int, dict[str, Any]] = field(default_factory=dict)
     contact_nodes: list[tuple[float, ...]] = field(default_factory=list)
+    # per load record: the smallest det F of its state (a failed load's: the last converged
+    # state's) and that quadrature point's undeformed position (mm)
+    min_detF_at: dict[int, tuple[float, float, float, float]] = field(default_factory=dict)
     done: bool = False
 
     def residual_history(self, load_index: int | None = None) -> list[list[float]]:
@@ -157,6 +160,9 @@ def parse_result(path: str | os.PathLike[str]) -> RunRecord:
                 pass  # each press step: read in the log, not a state of the curve
             elif kind == "pull_end":
                 rec.pull_end = _pairs(tok[1:])
+            elif kind == "min_detF_at":
+                j, x, y, z = (_float(t) for t in tok[2:6])
+                rec.min_detF_at[int(tok[1])] = (j, x, y, z)
             elif kind == "contact_load":
                 rec.contact_loads[int(tok[1])] = _pairs(tok[2:])
             elif kind == "contact_node":
@@ -196,6 +202,9 @@ def load_results(rec: RunRecord, loads: Sequence[float], V0: float, area: float,
         }
         if isinstance(d.get("lift"), float):
             extras["lift_mm"] = d["lift"]  # soft substrate: u_z of the slab's surface at (0, 0, 0)
+        at = rec.min_detF_at.get(int(d["index"]))
+        if at is not None and all(math.isfinite(v) for v in at):
+            extras["min_detF_at_mm"] = [at[1], at[2], at[3]]
         ok = d.get("converged") == 1.0
         dV, dP = d.get("dV"), d.get("dP")
         finite = isinstance(dV, float) and isinstance(dP, float) and math.isfinite(dV) and math.isfinite(dP)
@@ -228,6 +237,9 @@ def load_results(rec: RunRecord, loads: Sequence[float], V0: float, area: float,
                     text += f" on a load step of {step:.4g} kPa"
                 if isinstance(last, float):
                     text += f"; last converged load {last:g} kPa"
+                    if last != 0.0 and at is not None and "min_detF_at_mm" in extras:
+                        # a fold or a crease that stops the walk collapses the elements where it sits
+                        text += f", its smallest det F {at[0]:.3g} at ({at[1]:.2f}, {at[2]:.2f}, {at[3]:.2f}) mm"
             if code == "limit_point":
                 text += (
                     f" (channel compliance dV_channel/dp_in {d.get('slope_channel', math.nan):.4g} mm^3/kPa, "
