@@ -6,9 +6,11 @@
 For each mesh size and contact stiffness (``ContactOptions.kn``, the plane's pressure per mm of
 penetration as a factor of E / h; ``kt`` the same), the preset is actuated with its base in
 contact (the lip sticking, as a pull's actuation) at each load in turn, on the rigid plane.
-Printed per load: F, the deepest penetration, the touching base nodes, the smallest det F and the
-undeformed position of its quadrature point; a load that fails prints its reason (the last
-converged state's smallest det F and its place are in it).  Then, for the last load that
+Printed per load: F, the deepest penetration at the contact's points, the touching base nodes, the
+lowest base vertex (how far below the plane, and where: the contact holds the faces' seven interior
+points, not their vertices), the smallest det F and the undeformed position of its quadrature
+point; a load that fails prints its reason (the last converged state's smallest det F and its
+place are in it).  Then, for the last load that
 converged, the base's vertices within ``--near`` mm of that point: where they were and how far
 they moved (from the solve's VTU), which shows the lip's fold at the edge of the touching ring.
 Figures go to docs/model.md (section 13, "Where this ends").
@@ -74,14 +76,25 @@ def main(argv: list[str] | None = None) -> int:
                     c = rep.record.contact_loads.get(k, {})
                     x, y, z = r.extras["min_detF_at_mm"]
                     pen, touching = c.get("penetration", np.nan), int(c.get("touching", -1))
+                    low, lx, ly = _lowest(Path(tmp) / f"u_load{k}.vtu")
                     print(
                         f"  {r.p_in_kPa:5g} kPa  F {r.F_N:.4f} N  penetration {pen:.4f} mm  touching {touching}  "
+                        f"lowest vertex {low:.4f} mm at ({lx:.2f}, {ly:.2f})  "
                         f"min det F {r.min_detF:.3f} at ({x:.2f}, {y:.2f}, {z:.2f})"
                     )
                     last = (k, np.array([x, y, z]))
                 if last is not None:
                     _near(Path(tmp) / f"u_load{last[0]}.vtu", last[1], args.near)
     return 0
+
+
+def _lowest(vtu: Path) -> tuple[float, float, float]:
+    """The base's lowest vertex: its u_z (negative: below the plane) and where it was (x, y)."""
+    m = meshio.read(vtu)
+    X, U = m.points, m.point_data["u"]
+    base = np.flatnonzero(np.abs(X[:, 2]) < 1e-9)
+    v = base[np.argmin(U[base, 2])]
+    return float(U[v, 2]), float(X[v, 0]), float(X[v, 1])
 
 
 def _near(vtu: Path, at: np.ndarray, radius: float) -> None:
