@@ -278,3 +278,27 @@ def test_the_cup_s_tangent_in_contact_matches_finite_differences_stored_whole(tm
     # the half matrix's error has a floor: the same at eps = 1e-6 and 1e-7, a hundred times the
     # whole matrix's there
     assert half[5] > 100 * whole[5] and half[5] == pytest.approx(half[4], rel=0.1)
+
+
+@pytest.mark.slow  # about 2 minutes: the 1.5 mm mesh's actuation up to the lip's crease
+def test_the_lip_creases_at_its_outer_edge_on_a_finer_mesh(tmp_path):
+    """design1 actuated with its base in contact on the uniform 1.5 mm mesh (mu 10): the walk
+    stops short of 16 kPa with a named reason and no number, and the last converged state's
+    smallest det F sits on the base near the end of the chamber's minor axis, in the lip
+    between the chamber (|y| about 7.8 mm there) and the outer edge (about 9.9 mm), where the
+    ballooning channel rolls the lip over its outer edge (docs/model.md, "Where this ends")."""
+    design = PRESETS["design1"]
+    msh = tmp_path / "cup.msh"
+    build_mesh(design, Substrate(), _fid(1.5), msh, contact=True)
+    rep = solve_hyperelastic_mesh(
+        msh, [9.0, 16.0], V0=design.V0, area=design.A, workdir=tmp_path / "run", fidelity=_fid(1.5),
+        contact=ContactOptions(mu=10.0),
+    )  # fmt: skip
+    at9, at16 = rep.results
+    assert at9.ok and at16.status == "failed" and at16.F_N is None and at16.dP_kPa is None
+    assert at16.extras["reason_code"] in ("diverged", "inversion", "maxit", "contact"), at16.reason
+    assert 9.0 < at16.extras["last_converged_p_in_kPa"] < 16.0
+    x, y, z = at16.extras["min_detF_at_mm"]
+    assert abs(z) < 0.3 and 8.0 < abs(y) < 9.9 and abs(x) < 6.0, (x, y, z)
+    # crushed: a volume lost that a nearly incompressible solid only gives up where it folds
+    assert at16.min_detF is not None and at16.min_detF < 0.5 < at9.min_detF
