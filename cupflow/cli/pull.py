@@ -168,6 +168,13 @@ def _echo(label: str, fid_text: str, r: Pull) -> None:
             "element across, as on the uniform 2 mm mesh, this is about 30 % below finer meshes', docs/model.md, "
             "'Where this ends')"
         )
+    if r.max_node_depth_mm is not None:
+        surface = "the plane" if r.substrate == "rigid" else "the slab's surface"
+        click.echo(
+            f"the base's nodes went at most {r.max_node_depth_mm:.3g} mm below {surface}: the contact holds the "
+            "base faces' interior points, and on 2 mm the lip's outer edge, where the cup rocks, sinks between "
+            "them (docs/model.md, 'Where this ends')"
+        )
     if r.substrate == "soft" and r.max_slide_mm is not None:
         click.echo(
             f"the lip slid at most {r.max_slide_mm:.3g} mm along the slab: its faces stay paired with the "

@@ -77,7 +77,9 @@ class PullPoint:
     touching and slipping parts, and the wet part (the chamber's gas under the lifted lip), and
     the chamber's opening projected on the rigid plane;
     ``slide_mm``, the farthest a touching point of the lip has moved along the substrate's
-    surface since the start (on the soft slab, relative to the slab's surface under it)."""
+    surface since the start (on the soft slab, relative to the slab's surface under it);
+    ``node_depth_mm``, the deepest a base node sits below the substrate's surface: the contact
+    holds the base faces' interior points, and the nodes between them can go below."""
 
     displacement_mm: float
     force_N: float
@@ -94,6 +96,7 @@ class PullPoint:
     # the chamber's opening projected on the rigid plane, with the wet gap (mm^2; None on the soft
     # slab): the air pushes the cup onto the plane with -dP times it
     opening_mm2: float | None = None
+    node_depth_mm: float = 0.0
 
 
 @dataclass
@@ -139,6 +142,11 @@ class Pull:
         return max((p.slide_mm for p in self.curve), default=None) if self.curve else None
 
     @property
+    def max_node_depth_mm(self) -> float | None:
+        """The deepest a base node went below the substrate's surface over the curve (mm)."""
+        return max((p.node_depth_mm for p in self.curve), default=None) if self.curve else None
+
+    @property
     def reason_text(self) -> str:
         from cupflow.fidelities.hyperelastic.parse import REASONS
 
@@ -163,6 +171,7 @@ class Pull:
             },
             "max_force_N": self.max_force_N,
             "max_slide_mm": self.max_slide_mm,
+            "max_node_depth_mm": self.max_node_depth_mm,
             "detached": self.detached,
             "detached_at_mm": self.detached_at_mm,
             "reason": self.reason,
@@ -290,6 +299,7 @@ def _from_record(
                 touching_nodes=int(d["touching"]),
                 wet_area_mm2=float(d.get("wet_area", 0.0)),
                 slide_mm=float(d.get("slide", 0.0)),
+                node_depth_mm=float(d.get("node_depth", 0.0)),
                 opening_mm2=float(d["opening"]) if "opening" in d else None,
             )
         )

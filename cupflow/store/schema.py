@@ -164,8 +164,8 @@ COLUMN_DESCRIPTIONS: dict[str, str] = {
     "gap_y_mm": "pull, seal_open or not_attached: y of the chamber rim's point where the gap opens (NaN otherwise)",
     "pull_curve": "pull: its converged curve, a JSON object of equal-length lists (displacement_mm, force_N, "
     "dP_kPa, dV_mm3, contact_area_mm2, slip_area_mm2, normal_N, open_nodes, touching_nodes, "
-    "wet_area_mm2, slide_mm, sealed, opening_mm2 (the rigid plane only); cupflow.scenarios.pull.PullPoint; "
-    "a failed pull: the states it reached); empty when there is none",
+    "wet_area_mm2, slide_mm, sealed, opening_mm2 (the rigid plane only), node_depth_mm; "
+    "cupflow.scenarios.pull.PullPoint; a failed pull: the states it reached); empty when there is none",
     "status": "ok, failed, beyond_limit (an envelope's load past its limit point) or not_attached (a pull "
     "whose cup is not attached once actuated)",
     "reason": "why the case failed (empty when ok; not_attached: why the cup is not attached)",

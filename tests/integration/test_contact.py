@@ -78,6 +78,8 @@ def test_a_pressed_block_carries_its_pressure_uniformly_on_the_plane(tmp_path):
         assert c["p_min"] == pytest.approx(c["p_max"], rel=1e-6)
         assert c["p_max"] == pytest.approx(c["normal"] / 25.0, rel=1e-6)
         assert abs(c["tangential_x"]) < 1e-9 * p * top
+        # uniform: every node of the base sits as deep as the contact's points
+        assert c["node_depth"] == pytest.approx(c["penetration"], rel=1e-6) and c["penetration"] > 0
 
 
 def test_a_block_pressed_on_a_frictionless_soft_slab_carries_its_pressure_uniformly(tmp_path):
