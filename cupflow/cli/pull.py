@@ -171,9 +171,9 @@ def _echo(label: str, fid_text: str, r: Pull) -> None:
     if r.max_node_depth_mm is not None:
         surface = "the plane" if r.substrate == "rigid" else "the slab's surface"
         click.echo(
-            f"the base's nodes went at most {r.max_node_depth_mm:.3g} mm below {surface}: the contact holds the "
-            "base faces' interior points, and on 2 mm the lip's outer edge, where the cup rocks, sinks between "
-            "them (docs/model.md, 'Where this ends')"
+            f"the base's nodes went at most {r.max_node_depth_mm:.3g} mm below {surface} (the contact holds the "
+            "base faces' interior points, and a node between them can sink, as the lip's outer edge does where the "
+            "cup rocks: docs/model.md, 'Where this ends')"
         )
     if r.substrate == "soft" and r.max_slide_mm is not None:
         click.echo(
