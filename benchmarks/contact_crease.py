@@ -88,20 +88,24 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _lowest(vtu: Path) -> tuple[float, float, float]:
-    """The base's lowest vertex: its u_z (negative: below the plane) and where it was (x, y)."""
+def _base(vtu: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The solve's vertices, their displacements and the indices of the base's (z = 0)."""
     m = meshio.read(vtu)
     X, U = m.points, m.point_data["u"]
-    base = np.flatnonzero(np.abs(X[:, 2]) < 1e-9)
+    return X, U, np.flatnonzero(np.abs(X[:, 2]) < 1e-9)
+
+
+def _lowest(vtu: Path) -> tuple[float, float, float]:
+    """The base's lowest vertex: its u_z (negative: below the plane) and where it was (x, y)."""
+    X, U, base = _base(vtu)
     v = base[np.argmin(U[base, 2])]
     return float(U[v, 2]), float(X[v, 0]), float(X[v, 1])
 
 
 def _near(vtu: Path, at: np.ndarray, radius: float) -> None:
-    """The base's vertices (z = 0) within radius of the point: X, Y and their displacement."""
-    m = meshio.read(vtu)
-    X, U = m.points, m.point_data["u"]
-    base = np.flatnonzero((np.abs(X[:, 2]) < 1e-9) & (np.linalg.norm(X[:, :2] - at[:2], axis=1) < radius))
+    """The base's vertices within radius of the point: X, Y and their displacement."""
+    X, U, base = _base(vtu)
+    base = base[np.linalg.norm(X[base, :2] - at[:2], axis=1) < radius]
     print(f"    base vertices within {radius:g} mm of it ({vtu.name}): X Y -> ux uy uz (mm)")
     for v in base[np.argsort(X[base, 1])]:
         print(f"    {X[v, 0]:7.2f} {X[v, 1]:7.2f} -> {U[v, 0]:7.3f} {U[v, 1]:7.3f} {U[v, 2]:7.3f}")

@@ -139,12 +139,12 @@ class Pull:
     def max_slide_mm(self) -> float | None:
         """The farthest a touching point of the lip slid along the substrate over the curve; on
         the soft slab the twin faces' pairing holds while this is small against the lip's elements."""
-        return max((p.slide_mm for p in self.curve), default=None) if self.curve else None
+        return max((p.slide_mm for p in self.curve), default=None)
 
     @property
     def max_node_depth_mm(self) -> float | None:
         """The deepest a base node went below the substrate's surface over the curve (mm)."""
-        return max((p.node_depth_mm for p in self.curve), default=None) if self.curve else None
+        return max((p.node_depth_mm for p in self.curve), default=None)
 
     @property
     def reason_text(self) -> str:

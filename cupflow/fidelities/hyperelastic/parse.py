@@ -203,7 +203,9 @@ def load_results(rec: RunRecord, loads: Sequence[float], V0: float, area: float,
         if isinstance(d.get("lift"), float):
             extras["lift_mm"] = d["lift"]  # soft substrate: u_z of the slab's surface at (0, 0, 0)
         at = rec.min_detF_at.get(int(d["index"]))
-        if at is not None and all(math.isfinite(v) for v in at):
+        if at is not None and not all(math.isfinite(v) for v in at):
+            at = None
+        if at is not None:
             extras["min_detF_at_mm"] = [at[1], at[2], at[3]]
         ok = d.get("converged") == 1.0
         dV, dP = d.get("dV"), d.get("dP")
@@ -237,7 +239,7 @@ def load_results(rec: RunRecord, loads: Sequence[float], V0: float, area: float,
                     text += f" on a load step of {step:.4g} kPa"
                 if isinstance(last, float):
                     text += f"; last converged load {last:g} kPa"
-                    if last != 0.0 and at is not None and "min_detF_at_mm" in extras:
+                    if last != 0.0 and at is not None:
                         # a fold or a crease that stops the walk collapses the elements where it sits
                         text += f", its smallest det F {at[0]:.3g} at ({at[1]:.2f}, {at[2]:.2f}, {at[3]:.2f}) mm"
             if code == "limit_point":
