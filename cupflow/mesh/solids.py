@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import gmsh
 import numpy as np
 import shapely
+from scipy.spatial import cKDTree
 
 from cupflow.errors import MeshError
 
@@ -95,15 +96,33 @@ def _channel_loop(occ: Any, dense: Any, z: float, curves: str, simplify: float) 
     if curves not in ("spline", "polyline"):
         raise MeshError(f"channel curves {curves!r} are unknown; pick 'spline' or 'polyline'.")
     stretches = _outline_stretches(dense, simplify)
-    dense_ring = shapely.LinearRing(_ring_coords(dense))
+    loop, splines, points = _wire(occ, stretches, z, curves, set())
+    far = _strays(occ, [splines[k] for k in sorted(splines)], _ring_coords(dense), 2 * simplify + 1e-3)
+    if far:
+        # built again, each far spline's lines in its place: the entities then have the tags,
+        # and the mesh the numbering, of a wire built one checked spline at a time
+        occ.remove([(1, c) for c in loop] + [(0, t) for t in points])
+        loop, _, _ = _wire(occ, stretches, z, curves, {k for k, c in splines.items() if c in far})
+    return occ.addCurveLoop(loop)
+
+
+def _wire(
+    occ: Any, stretches: list[np.ndarray], z: float, curves: str, as_lines: set[int]
+) -> tuple[list[int], dict[int, int], list[int]]:
+    """The wire's curves in order, its splines by their number among the chunks, and its points;
+    the chunks numbered in ``as_lines`` are made of their lines instead of a spline."""
     first = occ.addPoint(float(stretches[0][0, 0]), float(stretches[0][0, 1]), z)
     start = first
+    points = [first]
     loop: list[int] = []
+    splines: dict[int, int] = {}
+    chunk = 0
     for k, pts in enumerate(stretches):
         tags = [start] + [occ.addPoint(float(x), float(y), z) for x, y in pts[1:-1]]
         last = len(stretches) - 1
         tags.append(first if k == last else occ.addPoint(float(pts[-1, 0]), float(pts[-1, 1]), z))
         start = tags[-1]
+        points += tags[1:-1] if k == last else tags[1:]
         if curves == "polyline":
             loop += [occ.addLine(p, q) for p, q in itertools.pairwise(tags)]
             continue
@@ -113,23 +132,43 @@ def _channel_loop(occ: Any, dense: Any, z: float, curves: str, simplify: float) 
             sub = tags[j0 : j1 + 1]
             if len(sub) == 2:
                 loop.append(occ.addLine(*sub))
-                continue
-            spline = occ.addSpline(sub)
-            if _stray(occ, spline, dense_ring) > 2 * simplify + 1e-3:
-                occ.remove([(1, spline)])
+            elif chunk in as_lines:
                 loop += [occ.addLine(p, q) for p, q in itertools.pairwise(sub)]
             else:
-                loop.append(spline)
-    return occ.addCurveLoop(loop)
+                splines[chunk] = occ.addSpline(sub)
+                loop.append(splines[chunk])
+            chunk += 1
+    return loop, splines, points
 
 
-def _stray(occ: Any, curve: int, ring: Any, samples: int = 64) -> float:
-    """Largest distance (mm) from sample points of an OCC curve to a shapely ring."""
+def _strays(occ: Any, curves: list[int], ring: np.ndarray, limit: float, samples: int = 64) -> set[int]:
+    """The OCC curves with a sample point farther than ``limit`` mm from the closed ring ``ring``.
+
+    One synchronisation for all the curves.  A point's distance to the two segments at the
+    ring's vertex nearest to it bounds its distance to the ring from above, so only a curve
+    with a sample past ``limit`` by that bound has its distances measured exactly (shapely).
+    """
+    if not curves:
+        return set()
     occ.synchronize()
-    lo, hi = gmsh.model.getParametrizationBounds(1, curve)
-    u = np.linspace(lo[0], hi[0], samples)
-    xyz = np.asarray(gmsh.model.getValue(1, curve, u)).reshape(-1, 3)
-    return float(shapely.distance(shapely.points(xyz[:, :2]), ring).max())
+    tree = cKDTree(ring)
+    exact = shapely.LinearRing(ring)
+    far = set()
+    for c in curves:
+        lo, hi = gmsh.model.getParametrizationBounds(1, c)
+        xy = np.asarray(gmsh.model.getValue(1, c, np.linspace(lo[0], hi[0], samples))).reshape(-1, 3)[:, :2]
+        _, i = tree.query(xy)
+        bound = np.minimum(_to_segment(xy, ring[i - 1], ring[i]), _to_segment(xy, ring[i], ring[(i + 1) % len(ring)]))
+        if bound.max() > limit and shapely.distance(shapely.points(xy), exact).max() > limit:
+            far.add(c)
+    return far
+
+
+def _to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Each point's distance to its segment a-b (rows of points and ends)."""
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(p - a - t[:, None] * ab, axis=1)
 
 
 def _elliptic_cylinder(occ: Any, a: float, b: float, z0: float, height: float) -> int:

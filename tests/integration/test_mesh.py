@@ -22,13 +22,15 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import gmsh
 import numpy as np
 import pytest
 from references import boundary_faces, read_msh22, references
 
 from cupflow.errors import MeshError
 from cupflow.mesh.cup import build_cup_mesh
-from cupflow.mesh.gmsh import mesh_volume_and_areas
+from cupflow.mesh.gmsh import Gmsh, mesh_volume_and_areas
+from cupflow.mesh.solids import _strays
 from cupflow.mesh.sphere import build_sphere_octant_mesh
 from cupflow.model import geometry
 from cupflow.model.design import PRESETS, Design
@@ -176,6 +178,24 @@ def test_cup_polyline_outline(tmp_path):
     errors = relative_errors(tmp_path / "p.msh", d)
     assert abs(errors["volume"]) <= C_TOL["volume"] * 4 and abs(errors["channel"]) < 2e-3
     assert info.tetrahedra > 0
+
+
+def test_strays_flags_the_curves_past_the_limit_from_the_ring():
+    """A curve along a long side of a square, 0.03 mm off it, stays within 0.05 mm although
+    every vertex is 5 mm away; 0.08 mm off, it strays; on a side and across a corner, it does not."""
+    ring = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
+    with Gmsh("strays", verbosity=0, threads=1, what="the strays' check"):
+        occ = gmsh.model.occ
+
+        def line(x0, y0, x1, y1):
+            return occ.addLine(occ.addPoint(x0, y0, 0), occ.addPoint(x1, y1, 0))
+
+        near = line(2.0, -0.03, 8.0, -0.03)
+        far = line(2.0, -0.08, 8.0, -0.08)
+        on = line(0.0, 3.0, 0.0, 7.0)
+        corner = line(9.0, 0.0, 10.0, 0.0)
+        assert _strays(occ, [near, far, on, corner], ring, 0.05) == {far}
+        assert _strays(occ, [], ring, 0.05) == set()
 
 
 @pytest.mark.parametrize(
