@@ -23,7 +23,9 @@ class Solver:
     #: The ``lparams`` (index, value) pairs passed to ``set`` (cupflow_mumps only,
     #: ``plugins/cupflow_mumps.cpp``): -1 SYM = 1 as FreeFEM's MUMPS_seq; 0 keep the
     #: analysis for the next matrix of the same pattern; 22 ICNTL(22) = 1, factors out of
-    #: core; -3 single-precision factors with iterative refinement in double.
+    #: core; -3 single-precision factors with iterative refinement in double; 7 ICNTL(7), the
+    #: ordering (4: PORD, whose analysis of the screening's and the 2 mm mesh's matrices takes
+    #: 0.15 s against SCOTCH's 0.25 s, with less fill; MUMPS's own choice, SCOTCH, elsewhere).
     lparams: tuple[int, ...] = ()
     #: The solver whose answers this one's are, so their cases share its id: the same
     #: factorisation, or single-precision factors refined in double to 1e-12 |b| (F within
@@ -45,7 +47,7 @@ SOLVER_TABLE: dict[str, Solver] = {
     "mumps": Solver("MUMPS_seq", True),
     "mumps-keep": Solver("cupflow_mumps", True, (-1, 1, 0, 1), "mumps"),
     "mumps-ooc": Solver("cupflow_mumps", True, (-1, 1, 0, 1, 22, 1), "mumps"),
-    "mumps-single": Solver("cupflow_mumps", True, (-1, 1, 0, 1, -3, 1), "mumps"),
+    "mumps-single": Solver("cupflow_mumps", True, (-1, 1, 0, 1, -3, 1, 7, 4), "mumps"),
     "mumps-single-ooc": Solver("cupflow_mumps", True, (-1, 1, 0, 1, 22, 1, -3, 1), "mumps"),
     "umfpack64": Solver("UMFPACK64", False),
 }
