@@ -97,10 +97,10 @@ def _channel_loop(occ: Any, dense: Any, z: float, curves: str, simplify: float) 
         raise MeshError(f"channel curves {curves!r} are unknown; pick 'spline' or 'polyline'.")
     stretches = _outline_stretches(dense, simplify)
     loop, splines, points = _wire(occ, stretches, z, curves, set())
-    far = _strays(occ, [splines[k] for k in sorted(splines)], _ring_coords(dense), 2 * simplify + 1e-3)
+    far = _strays(occ, list(splines.values()), _ring_coords(dense), 2 * simplify + 1e-3)
     if far:
-        # built again, each far spline's lines in its place: the entities then have the tags,
-        # and the mesh the numbering, of a wire built one checked spline at a time
+        # built again with lines in the far splines' places: the wire's entities then carry
+        # consecutive tags in the outline's order, which gmsh's meshing follows
         occ.remove([(1, c) for c in loop] + [(0, t) for t in points])
         loop, _, _ = _wire(occ, stretches, z, curves, {k for k, c in splines.items() if c in far})
     return occ.addCurveLoop(loop)
