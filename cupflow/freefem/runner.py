@@ -180,9 +180,10 @@ class Workdir:
         if self.given is not None or self.path is None:
             return
         if exc_type is not None and issubclass(exc_type, SolveError):
-            # the error names the log: keep it and the script, drop the bulky rest
-            for f in self.path.iterdir():
-                if f.name not in (SCRIPT_FILE, LOG_FILE, render.RESULT_FILE):
+            # the error names the log: keep it, the scripts and the results files, drop the
+            # bulky rest; a run in a subfolder (the rim fallback's) keeps the same
+            for f in self.path.rglob("*"):
+                if f.is_file() and f.suffix != ".edp" and f.name not in (LOG_FILE, render.RESULT_FILE):
                     f.unlink(missing_ok=True)
             return
         shutil.rmtree(self.path, ignore_errors=True)
