@@ -8,7 +8,7 @@
 //       lparams = [i1, v1, i2, v2, ...],    // ICNTL(i) = v pairs
 //       dparams = [j1, w1, ...]);           // CNTL(j) = w pairs
 //
-// Five lparams indices are not MUMPS controls: [0, 1] keeps the last
+// Six lparams indices are not MUMPS controls: [0, 1] keeps the last
 // analysis (ordering and symbolic factorisation) and reuses it for the next
 // matrix with the same sparsity pattern, as a Newton loop's tangents have;
 // [-1, s] sets MUMPS's SYM for a half matrix (2, the default: general
@@ -19,7 +19,8 @@
 // double, x += S^-1 (b - A x), while the residual at least halves, to
 // 1e-12 |b| (a final residual above 1e-8 |b| is a stall: the matrix is
 // then factorised again in double and solved there); [-4, k] caps
-// the refinement at k steps (10).  Useful controls: ICNTL(7) ordering, ICNTL(14) workspace increase
+// the refinement at k steps (10); [-5, k] sets the block low-rank
+// dropping tolerance CNTL(7) = 10^-k.  Useful controls: ICNTL(7) ordering, ICNTL(14) workspace increase
 // (%), ICNTL(22) = 1 out-of-core factors, ICNTL(35) = 2 block low-rank
 // factorisation with CNTL(7) its dropping tolerance, ICNTL(37) compressed
 // contribution blocks, ICNTL(10) iterative refinement steps.

@@ -5,25 +5,57 @@
 // values) instead of in FreeFEM's hash matrix, the solver's copy and the assembly's array.
 //
 // The controls come as FreeFEM lparams / dparams (index, value) pairs.  Indices 1..60 are
-// ICNTL(i), dparams 1..15 CNTL(j); five are cupflow's own: [0, 1] keep the analysis for the
+// ICNTL(i), dparams 1..15 CNTL(j); six are cupflow's own: [0, 1] keep the analysis for the
 // next matrix of the same pattern; [-1, s] MUMPS SYM for a half matrix (2 general symmetric,
 // 1 LDL^T without pivoting, as FreeFEM's MUMPS_seq); [-2, v] MUMPS's statistics (v > 2);
 // [-3, 1] single-precision factors (SMUMPS) with iterative refinement in double; [-4, k] at
-// most k refinement steps (10).
+// most k refinement steps (10); [-5, k] the block low-rank dropping tolerance CNTL(7) = 10^-k
+// (a pair of integers, so that cupflow_yeoh, which takes lparams only, can be given it).
 
 #ifndef CUPFLOW_MUMPS_HPP
 #define CUPFLOW_MUMPS_HPP
+
+#include <dlfcn.h>
 
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
 #include <iostream>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
 #include "mumps_seq/mpi.h"
 #include "dmumps_c.h"
 #include "smumps_c.h"
+
+// Block low-rank factors group each large front's variables with SCOTCH's k-way partitioner
+// (MUMPS's ana_lr.F, SEP_GROUPING).  Debian's MUMPS 5.5.1 builds that graph without calling
+// SCOTCH_graphInit first, and SCOTCH 7 reads the uninitialised structure: the analysis crashed
+// (signal 11, in _SCOTCHthreadContextNbr) on some runs of design1's production mesh and not on
+// others.  Both plugins define the Fortran entry point MUMPS calls (MUMPS binds the one of the
+// plugin that loaded it), which initialises the graph and then calls SCOTCH's own
+// SCOTCHFGRAPHBUILD; MUMPS's other use, the ordering, initialises the graph itself, and a second
+// initialisation of an empty graph changes nothing.  Every argument is a Fortran reference,
+// passed on as it is.
+extern "C" void SCOTCHFGRAPHBUILD(void *graph, void *base, void *vertnbr, void *verttab, void *vendtab, void *velotab,
+                                  void *vlbltab, void *edgenbr, void *edgetab, void *edlotab, int *revaptr) {
+  typedef void (*Init)(void *, int *);
+  typedef void (*Build)(void *, void *, void *, void *, void *, void *, void *, void *, void *, void *, int *);
+  static Init init = reinterpret_cast< Init >(dlsym(RTLD_NEXT, "SCOTCHFGRAPHINIT"));
+  static Build build = reinterpret_cast< Build >(dlsym(RTLD_NEXT, "SCOTCHFGRAPHBUILD"));
+  if (!init || !build) {
+    std::cout << "cupflow: SCOTCH's SCOTCHFGRAPHINIT or SCOTCHFGRAPHBUILD was not found" << std::endl;
+    std::exit(1);
+  }
+  int status = 0;
+  init(graph, &status);
+  if (status != 0) {
+    *revaptr = status;
+    return;
+  }
+  build(graph, base, vertnbr, verttab, vendtab, velotab, vlbltab, edgenbr, edgetab, edlotab, revaptr);
+}
 
 namespace cupflow {
 
@@ -68,6 +100,9 @@ struct Controls {
       else if (lp[k] == -4) {
         if (lp[k + 1] < 1 || lp[k + 1] > 100) refuse(who, "the refinement steps must be 1..100");
         maxRefine = int(lp[k + 1]);
+      } else if (lp[k] == -5) {
+        if (lp[k + 1] < 1 || lp[k + 1] > 16) refuse(who, "the low-rank tolerance's exponent must be 1..16");
+        cntls.push_back(std::make_pair(7, std::pow(10., -double(lp[k + 1]))));
       } else if (lp[k] < 1 || lp[k] > 60)
         refuse(who, "an ICNTL index is out of 1..60");
       else
@@ -120,6 +155,10 @@ struct InstanceT {
     icntl(18) = 0;    // centralised
     for (auto &p : c.icntls) icntl(p.first) = int(p.second);
     for (auto &p : c.cntls) cntl(p.first) = p.second;
+    // Low-rank factors are single precision only, where every solve is refined in double: a
+    // double factorisation (of a solver without [-3, 1], or a stalled refinement's fallback) is
+    // solved without refinement, so it stays exact.
+    if (std::is_same< S, DMUMPS_STRUC_C >::value) icntl(35) = 0;
   }
   // INFO(1) < 0 is a failure: printed, and false
   bool ok(const char *who, const char *what) const {
@@ -148,9 +187,13 @@ struct InstanceT {
     id.job = kJobFactor;
     call(&id);
     if (!ok(who, "factorisation")) return false;
-    if (c.verb > 1)
+    if (c.verb > 1) {
       std::cout << who << ": factorised n = " << id.n << ", peak memory " << id.infog[21]
-                << " MB (INFOG(22)), factor entries " << id.infog[28] << (single ? " (single)" : "") << std::endl;
+                << " MB (INFOG(22)), factor entries " << id.infog[28] << (single ? " (single)" : "");
+      if (id.icntl[34] != 0)    // ICNTL(35): block low-rank factors
+        std::cout << ", " << id.infog[34] << " after the low-rank compression (INFOG(35))";
+      std::cout << std::endl;
+    }
     return true;
   }
 };

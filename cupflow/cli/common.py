@@ -176,8 +176,8 @@ _FIDELITY_OPTIONS = [
         "--solver",
         type=click.Choice(SOLVERS),
         default=None,
-        help="Sparse direct solver [default: mumps-single-ooc at the production mesh; on a mesh you size, "
-        "mumps for linear, mumps-single for hyperelastic].",
+        help="Sparse direct solver [default at the production mesh: mumps-single-ooc for linear, "
+        "mumps-blr-ooc for hyperelastic; on a mesh you size, mumps for linear, mumps-single for hyperelastic].",
     ),
 ]
 

@@ -46,6 +46,7 @@ KNOWN_NAMES = frozenset(
         "mumps-ooc",
         "mumps-single",
         "mumps-single-ooc",
+        "mumps-blr-ooc",
         "umfpack64",
     }
 )

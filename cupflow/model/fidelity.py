@@ -62,6 +62,9 @@ class Settings:
     production_iso: Sizes
     #: The solver at the production sizes.
     production_solver: str
+    #: The solver at the isotropic production sizes, where the larger mesh's low-rank factors,
+    #: held in core, would take a worker past 2 GB.
+    production_iso_solver: str
     #: The solver on a mesh the caller sized.
     sized_solver: str
     #: The rim fallback at the production sizes (mm; aniso only), None for none.
@@ -87,8 +90,14 @@ class Settings:
 #: 2 / 1 / 0.5 mm mesh (40.2 s against 39.4 s on design1) in two thirds of its memory
 #: (0.71 against 1.09 GB).
 #:
-#: Both at production: single-precision factors out of core (``mumps-single-ooc``).  On
-#: design3's production mesh (531,309 unknowns) it keeps a worker under 2 GB at about the
+#: At the hyperelastic production sizes (anisotropic): single-precision factors compressed by
+#: block low-rank at 1e-3 (``mumps-blr-ooc``), Newton-Krylov's preconditioner.  Half the
+#: factors' entries, so each preconditioner solve takes half the time: design1 167.2 s against
+#: 245.6 s, design3 113.8 s against 159.5 s, at most 1.61 GB (the compressed factors stay in
+#: core), the same F to 1e-9.  On the isotropic production mesh it would take design3 to 2.35 GB.
+#:
+#: Everywhere else at production: single-precision factors out of core (``mumps-single-ooc``).  On
+#: design3's isotropic production mesh (531,309 unknowns) it keeps a worker under 2 GB at about the
 #: in-core time: hyperelastic 293.6 s and 1.43 GB (in core 289.5 s and 4.27 GB,
 #: ``mumps-keep`` 326.0 s and 6.70 GB), linear 80.4 s and 1.88 GB (MUMPS_seq 126.8 s and
 #: 7.27 GB).  On the coarse meshes out of core costs about 20 % more time, so it is not
@@ -100,13 +109,15 @@ SETTINGS: dict[str, Settings] = {
         production_edge_mesh="iso",
         production_iso=Sizes(1.19, 0.595, 0.297),
         production_solver="mumps-single-ooc",
+        production_iso_solver="mumps-single-ooc",
         sized_solver="mumps",
     ),
     "hyperelastic": Settings(
         production=Sizes(2.0, 1.0, 0.065),
         production_edge_mesh="aniso",
         production_iso=Sizes(1.19, 0.595, 0.297),
-        production_solver="mumps-single-ooc",
+        production_solver="mumps-blr-ooc",
+        production_iso_solver="mumps-single-ooc",
         sized_solver="mumps-single",
         rim_fallback=0.25,
         # the uniform 2 mm mesh of the pull figures (docs/model.md, "Contact, seal and pull-off")
@@ -173,7 +184,13 @@ class Fidelity:
         if self.element not in ELEMENTS:
             raise DesignError(f"element {self.element!r} is unknown; pick one of {', '.join(ELEMENTS)}.")
         if self.solver is None:
-            object.__setattr__(self, "solver", settings.production_solver if production else settings.sized_solver)
+            if not production:
+                solver = settings.sized_solver
+            elif self.edge_mesh == settings.production_edge_mesh:
+                solver = settings.production_solver
+            else:
+                solver = settings.production_iso_solver
+            object.__setattr__(self, "solver", solver)
         if self.solver not in SOLVERS:
             raise DesignError(f"solver {self.solver!r} is unknown; pick one of {', '.join(SOLVERS)}.")
         if not isinstance(self.netgen, bool):
@@ -214,11 +231,13 @@ class Fidelity:
     def for_substrate(self, kind: str) -> Fidelity:
         """The fidelity to solve on a ``kind`` substrate: the soft substrate has no anisotropic
         path, so the anisotropic production default becomes the isotropic one there
-        (``production_iso`` of :data:`SETTINGS`); any other fidelity is itself."""
+        (``production_iso`` of :data:`SETTINGS`, with its solver unless another was asked for);
+        any other fidelity is itself."""
         if kind == "rigid" or self.edge_mesh != "aniso":
             return self
         if self.sizes_left_out():
-            return Fidelity(name=self.name, element=self.element, solver=self.solver, edge_mesh="iso")
+            solver = None if self.solver == SETTINGS[self.name].production_solver else self.solver
+            return Fidelity(name=self.name, element=self.element, solver=solver, edge_mesh="iso")  # type: ignore[arg-type]
         return self
 
     def sizes_left_out(self) -> bool:
@@ -234,7 +253,7 @@ class Fidelity:
         size = settings.contact_mesh
         if size is None or not self.sizes_left_out():
             return self
-        solver = None if self.solver == settings.production_solver else self.solver
+        solver = None if self.solver in (settings.production_solver, settings.production_iso_solver) else self.solver
         return Fidelity(name=self.name, element=self.element, solver=solver, mesh_size=size)  # type: ignore[arg-type]
 
     def mesh_label(self) -> str:

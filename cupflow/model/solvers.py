@@ -25,12 +25,14 @@ class Solver:
     #: analysis for the next matrix of the same pattern; 22 ICNTL(22) = 1, factors out of
     #: core; -3 single-precision factors with iterative refinement in double; 7 ICNTL(7), the
     #: ordering (4: PORD, whose analysis of the screening's and the 2 mm mesh's matrices takes
-    #: 0.15 s against SCOTCH's 0.25 s, with less fill; MUMPS's own choice, SCOTCH, elsewhere).
+    #: 0.15 s against SCOTCH's 0.25 s, with less fill; MUMPS's own choice, SCOTCH, elsewhere);
+    #: 35 ICNTL(35) = 2, block low-rank factors, with -5 their dropping tolerance CNTL(7) = 10^-k.
     lparams: tuple[int, ...] = ()
     #: The solver whose answers this one's are, so their cases share its id: the same
     #: factorisation, or single-precision factors refined in double to 1e-12 |b| (F within
     #: 1e-8 of MUMPS_seq's in the tests, 1e-14 on design1 and design3; the Newton tolerance
-    #: is 1e-7).  None: its own.
+    #: is 1e-7), or low-rank factors refined alike (as Newton-Krylov's preconditioner: F within
+    #: 1e-9 on design1's and design3's production meshes).  None: its own.
     same_numbers_as: str | None = None
 
     @property
@@ -49,6 +51,10 @@ SOLVER_TABLE: dict[str, Solver] = {
     "mumps-ooc": Solver("cupflow_mumps", True, (-1, 1, 0, 1, 22, 1), "mumps"),
     "mumps-single": Solver("cupflow_mumps", True, (-1, 1, 0, 1, -3, 1, 7, 4), "mumps"),
     "mumps-single-ooc": Solver("cupflow_mumps", True, (-1, 1, 0, 1, 22, 1, -3, 1), "mumps"),
+    # the hyperelastic production solver, Newton-Krylov's preconditioner: at 1e-3 the low-rank
+    # compression halves the factors, so a solve with them takes half the time, and GMRES makes
+    # up the difference in a few more iterations (at 1e-2 its load steps failed on design1)
+    "mumps-blr-ooc": Solver("cupflow_mumps", True, (-1, 1, 0, 1, 22, 1, -3, 1, 35, 2, -5, 3), "mumps"),
     "umfpack64": Solver("UMFPACK64", False),
 }
 

@@ -290,11 +290,15 @@ def test_hyperelastic_production_is_anisotropic_on_the_rigid_substrate_only():
     prod = Fidelity(name="hyperelastic")
     assert prod.edge_mesh == "aniso" and prod.rim_fallback == settings.rim_fallback
     assert (prod.mesh_size, prod.channel_size, prod.edge_size) == astuple(settings.production)
-    assert prod.solver == "mumps-single-ooc"
+    assert prod.solver == "mumps-blr-ooc"
     assert prod.for_substrate("rigid") is prod
     soft = prod.for_substrate("soft")  # no anisotropic path there: the isotropic production sizes
     assert soft.edge_mesh == "iso" and soft.rim_fallback is None
     assert (soft.mesh_size, soft.channel_size, soft.edge_size) == astuple(settings.production_iso)
+    # whose low-rank factors would not fit in 2 GB: its own solver, unless one was asked for
+    assert soft.solver == Fidelity(name="hyperelastic", edge_mesh="iso").solver == "mumps-single-ooc"
+    asked = Fidelity(name="hyperelastic", solver="mumps-ooc").for_substrate("soft")
+    assert asked.solver == "mumps-ooc" and asked.edge_mesh == "iso"
     # sizes of one's own are isotropic unless asked; the linear production stays isotropic
     assert Fidelity(name="hyperelastic", mesh_size=2, edge_size=0.5).edge_mesh == "iso"
     assert Fidelity(name="linear").edge_mesh == "iso"

@@ -59,6 +59,32 @@ real[int] x0 = A0^-1 * b;
 )
 
 
+def _against_mumps_seq(
+    ff: tools.FreeFem, folder: Path, lparams: str, grid: int = 6, tgv: str = ""
+) -> tuple[str, float]:
+    """Solve _LAPLACE on a grid^3 cube with cupflow_mumps and ``lparams``, and with MUMPS_seq:
+    (the log, the max-norm difference relative to MUMPS_seq's solution)."""
+    body = (
+        'load "MUMPS_seq"\n'
+        + _LAPLACE.replace("cube(6, 6, 6)", f"cube({grid}, {grid}, {grid})")
+        + f"""
+matrix A0 = va(Vh, Vh, sym = 1{tgv});
+set(A0, solver = "MUMPSSEQ", sym = 1);
+real[int] x0 = A0^-1 * b;
+matrix A = va(Vh, Vh, sym = 1{tgv});
+int[int] lp = [{lparams}];
+set(A, solver = "CUPFLOWMUMPS", sym = 1, lparams = lp);
+real[int] x = A^-1 * b;
+x -= x0;
+cout << "cupflow-diff " << x.linfty / x0.linfty << endl;
+"""
+    )
+    code, out = _run(ff, folder, body)
+    assert code == 0, out
+    (diff,) = [float(line.split()[1]) for line in out.splitlines() if line.startswith("cupflow-diff")]
+    return out, diff
+
+
 def test_plugin_builds_once_into_its_folder(ff: tools.FreeFem) -> None:
     folder = plugin.ensure()
     so = folder / f"{plugin.NAME}.so"
@@ -95,20 +121,7 @@ for (int k = 1; k <= 2; k++) {
 def test_single_precision_factors_refine_to_the_double_answer(ff: tools.FreeFem, tmp_path: Path) -> None:
     """SMUMPS factors with refinement in double reach MUMPS_seq's solution (index -3 of
     lparams), and the refinement reports its steps."""
-    body = (
-        _REFERENCE
-        + """
-matrix A = va(Vh, Vh, sym = 1);
-int[int] lp = [-3, 1, -2, 2];
-set(A, solver = "CUPFLOWMUMPS", sym = 1, lparams = lp);
-real[int] x = A^-1 * b;
-x -= x0;
-cout << "cupflow-diff " << x.linfty / x0.linfty << endl;
-"""
-    )
-    code, out = _run(ff, tmp_path, body)
-    assert code == 0, out
-    (diff,) = [float(line.split()[1]) for line in out.splitlines() if line.startswith("cupflow-diff")]
+    out, diff = _against_mumps_seq(ff, tmp_path, "-3, 1, -2, 2")
     assert diff < 1e-10
     assert "refinement 0" in out and "(single)" in out
 
@@ -143,6 +156,39 @@ def test_plugin_refuses_bad_parameters(ff: tools.FreeFem, tmp_path: Path, bad: s
     assert "cupflow_mumps:" in out
 
 
+@pytest.mark.parametrize("exponent", [6, 3])
+def test_low_rank_factors_refine_or_fall_back_to_the_exact_answer(
+    ff: tools.FreeFem, tmp_path: Path, exponent: int
+) -> None:
+    """Block low-rank single-precision factors (ICNTL(35) = 2, the tolerance 10^-k as the pair
+    [-5, k]) keep fewer entries than the full ones.  At 1e-6 refinement in double reaches
+    MUMPS_seq's answer; at 1e-3 one solve's error, about the tolerance times the condition
+    number, leaves a residual as large as b, the refinement stalls, and the fallback factorises in
+    double without compression, so the answer is still exact.  A 3-D Laplacian on a 30^3 grid:
+    fronts wide enough to compress, whose grouping builds graphs with SCOTCH (the
+    SCOTCHFGRAPHBUILD of cupflow_mumps.hpp).  Its Dirichlet rows are exact (tgv = -2): with the
+    1e30 penalty in them, even the 1e-6 factors' solve left a residual as large as b."""
+    out, diff = _against_mumps_seq(
+        ff, tmp_path, f"-1, 1, 22, 1, -3, 1, 35, 2, -5, {exponent}, -2, 2", grid=30, tgv=", tgv = -2"
+    )
+    factorised = [li for li in out.splitlines() if "cupflow_mumps: factorised" in li]
+    full = int(factorised[0].split("factor entries ")[1].split()[0])
+    kept = int(factorised[0].split(", ")[-1].split()[0])
+    assert "after the low-rank compression" in factorised[0] and 0 < kept < full
+    assert diff < 1e-10
+    fell_back = "factorising in double" in out
+    assert fell_back == (exponent == 3)
+    if fell_back:
+        assert len(factorised) == 2 and "low-rank" not in factorised[1]
+
+
+def test_low_rank_tolerance_out_of_range_stops_the_script(ff: tools.FreeFem, tmp_path: Path) -> None:
+    body = _LAPLACE + 'matrix A = va(Vh, Vh);\nint[int] lp = [-5, 0];\nset(A, solver = "CUPFLOWMUMPS", lparams = lp);\n'
+    code, out = _run(ff, tmp_path, body)
+    assert code != 0
+    assert "the low-rank tolerance's exponent must be 1..16" in out
+
+
 def test_ints_filter_refuses_what_is_not_an_integer() -> None:
     assert ints([22, 1, -1]) == "22, 1, -1"
     for bad in ("22", [True], [1.5], [2**40], 7):
@@ -153,7 +199,7 @@ def test_ints_filter_refuses_what_is_not_an_integer() -> None:
 def test_linear_mumps_ooc_gives_the_mumps_answer(tmp_path: Path) -> None:
     mesh = build_sphere_octant_mesh(tmp_path / "octant.msh", 5.0, 10.0, 1.0).path
     out = {}
-    for solver in ("mumps", "mumps-ooc", "mumps-single", "mumps-single-ooc"):
+    for solver in ("mumps", "mumps-ooc", "mumps-single", "mumps-single-ooc", "mumps-blr-ooc"):
         rep = solve_mesh(
             mesh, [1.0], V0=1e6, area=1.0, fidelity=Fidelity(name="linear", solver=solver), workdir=tmp_path / solver
         )
@@ -164,6 +210,7 @@ def test_linear_mumps_ooc_gives_the_mumps_answer(tmp_path: Path) -> None:
     assert out["mumps-ooc"] == pytest.approx(out["mumps"], rel=1e-10)
     assert out["mumps-single"] == pytest.approx(out["mumps"], rel=1e-8)
     assert out["mumps-single-ooc"] == pytest.approx(out["mumps"], rel=1e-8)
+    assert out["mumps-blr-ooc"] == pytest.approx(out["mumps"], rel=1e-8)
 
 
 def test_linear_single_precision_stall_falls_back_to_double(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -201,9 +248,9 @@ def test_hyperelastic_plugin_solvers_give_the_mumps_answer(tmp_path: Path) -> No
             workdir=tmp_path / s,
             fidelity=Fidelity(name="hyperelastic", mesh_size=2.5, solver=s),
         )
-        for s in ("mumps", "mumps-keep", "mumps-ooc", "mumps-single", "mumps-single-ooc")
+        for s in ("mumps", "mumps-keep", "mumps-ooc", "mumps-single", "mumps-single-ooc", "mumps-blr-ooc")
     }
-    for s in ("mumps-keep", "mumps-ooc", "mumps-single", "mumps-single-ooc"):
+    for s in ("mumps-keep", "mumps-ooc", "mumps-single", "mumps-single-ooc", "mumps-blr-ooc"):
         for a, b in zip(reps[s].results, reps["mumps"].results, strict=True):
             assert a.ok and b.ok, (a.reason, b.reason)
             assert a.F_N == pytest.approx(b.F_N, rel=1e-8)
@@ -222,8 +269,10 @@ def test_solver_defaults_and_the_ids_they_share() -> None:
     from cupflow.model.design import Substrate
     from cupflow.model.ids import case_id
 
-    # the production sizes (left out): single-precision factors out of core, both fidelities
-    assert Fidelity(name="hyperelastic").solver == Fidelity(name="linear").solver == "mumps-single-ooc"
+    # the production sizes (left out): single-precision factors out of core, both fidelities,
+    # compressed as the hyperelastic anisotropic mesh's preconditioner
+    assert Fidelity(name="linear").solver == Fidelity(name="hyperelastic", edge_mesh="iso").solver == "mumps-single-ooc"
+    assert Fidelity(name="hyperelastic").solver == "mumps-blr-ooc"
     # a mesh the caller sized: in core
     assert Fidelity(name="hyperelastic", mesh_size=2.0).solver == "mumps-single"
     assert Fidelity(name="linear", mesh_size=2.0).solver == "mumps"
@@ -231,7 +280,7 @@ def test_solver_defaults_and_the_ids_they_share() -> None:
     assert SCREENING.solver == "mumps-single"
     d, sub = preset("design1"), Substrate()
     assert case_id(d, sub, 16.0, SCREENING) == case_id(d, sub, 16.0, dataclasses.replace(SCREENING, solver="mumps"))
-    plugin_solvers = ("mumps-keep", "mumps-ooc", "mumps-single", "mumps-single-ooc")
+    plugin_solvers = ("mumps-keep", "mumps-ooc", "mumps-single", "mumps-single-ooc", "mumps-blr-ooc")
     ids = {s: case_id(d, sub, 16.0, Fidelity(name="linear", solver=s)) for s in ("mumps", *plugin_solvers, "umfpack64")}
     # the same answers (the same factorisation, or refined to 1e-12 |b|): files resume across them
     assert {ids[s] for s in plugin_solvers} == {ids["mumps"]}

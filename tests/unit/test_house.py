@@ -74,7 +74,7 @@ def test_every_fidelity_has_settings_and_a_runner():
     for name in FIDELITIES:
         assert callable(fidelities.runner(name).run)
         s = SETTINGS[name]
-        assert {s.production_solver, s.sized_solver} <= set(SOLVERS)
+        assert {s.production_solver, s.production_iso_solver, s.sized_solver} <= set(SOLVERS)
 
 
 def test_the_solver_table_is_the_only_one():
