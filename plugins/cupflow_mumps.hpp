@@ -35,9 +35,9 @@
 // (signal 11, in _SCOTCHthreadContextNbr) on some runs of design1's production mesh and not on
 // others.  Both plugins define the Fortran entry point MUMPS calls (MUMPS binds the one of the
 // plugin that loaded it), which initialises the graph and then calls SCOTCH's own
-// SCOTCHFGRAPHBUILD; MUMPS's other use, the ordering, initialises the graph itself, and a second
-// initialisation of an empty graph changes nothing.  Every argument is a Fortran reference,
-// passed on as it is.
+// SCOTCHFGRAPHBUILD.  MUMPS's ordering reaches SCOTCH through its C interface, not through this
+// entry point, and a caller that did initialise the graph loses nothing: it is still empty.
+// Every argument is a Fortran reference, passed on as it is.
 extern "C" void SCOTCHFGRAPHBUILD(void *graph, void *base, void *vertnbr, void *verttab, void *vendtab, void *velotab,
                                   void *vlbltab, void *edgenbr, void *edgetab, void *edlotab, int *revaptr) {
   typedef void (*Init)(void *, int *);

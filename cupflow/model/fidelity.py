@@ -92,8 +92,8 @@ class Settings:
 #:
 #: At the hyperelastic production sizes (anisotropic): single-precision factors compressed by
 #: block low-rank at 1e-3 (``mumps-blr-ooc``), Newton-Krylov's preconditioner.  Half the
-#: factors' entries, so each preconditioner solve takes half the time: design1 167.2 s against
-#: 245.6 s, design3 113.8 s against 159.5 s, at most 1.61 GB (the compressed factors stay in
+#: factors' entries, so each preconditioner solve takes half the time: design1 168.3 s against
+#: 213.1 s, design3 105.0 s against 143.9 s, at most 1.59 GB (the compressed factors stay in
 #: core), the same F to 1e-9.  On the isotropic production mesh it would take design3 to 2.35 GB.
 #:
 #: Everywhere else at production: single-precision factors out of core (``mumps-single-ooc``).  On
