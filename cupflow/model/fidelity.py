@@ -170,8 +170,10 @@ class Fidelity:
         settings = SETTINGS[self.name]
         if self.edge_mesh is None:
             object.__setattr__(self, "edge_mesh", settings.production_edge_mesh if production else "iso")
+        # at the production sizes, the default edge mesh's settings or the isotropic ones
+        default_mesh = self.edge_mesh == settings.production_edge_mesh
         if production:
-            prod = settings.production if self.edge_mesh == settings.production_edge_mesh else settings.production_iso
+            prod = settings.production if default_mesh else settings.production_iso
             object.__setattr__(self, "mesh_size", prod.mesh_size)
             if self.channel_size is None:
                 object.__setattr__(self, "channel_size", prod.channel_size)
@@ -186,10 +188,8 @@ class Fidelity:
         if self.solver is None:
             if not production:
                 solver = settings.sized_solver
-            elif self.edge_mesh == settings.production_edge_mesh:
-                solver = settings.production_solver
             else:
-                solver = settings.production_iso_solver
+                solver = settings.production_solver if default_mesh else settings.production_iso_solver
             object.__setattr__(self, "solver", solver)
         if self.solver not in SOLVERS:
             raise DesignError(f"solver {self.solver!r} is unknown; pick one of {', '.join(SOLVERS)}.")
@@ -236,9 +236,14 @@ class Fidelity:
         if kind == "rigid" or self.edge_mesh != "aniso":
             return self
         if self.sizes_left_out():
-            solver = None if self.solver == SETTINGS[self.name].production_solver else self.solver
-            return Fidelity(name=self.name, element=self.element, solver=solver, edge_mesh="iso")  # type: ignore[arg-type]
+            return Fidelity(name=self.name, element=self.element, solver=self._asked_solver(), edge_mesh="iso")  # type: ignore[arg-type]
         return self
+
+    def _asked_solver(self) -> str | None:
+        """The solver, or None when it is a production default (so that another mesh takes its
+        own default)."""
+        settings = SETTINGS[self.name]
+        return None if self.solver in (settings.production_solver, settings.production_iso_solver) else self.solver
 
     def sizes_left_out(self) -> bool:
         """Whether this is its edge mesh's production default: every size, and all but the
@@ -253,8 +258,7 @@ class Fidelity:
         size = settings.contact_mesh
         if size is None or not self.sizes_left_out():
             return self
-        solver = None if self.solver in (settings.production_solver, settings.production_iso_solver) else self.solver
-        return Fidelity(name=self.name, element=self.element, solver=solver, mesh_size=size)  # type: ignore[arg-type]
+        return Fidelity(name=self.name, element=self.element, solver=self._asked_solver(), mesh_size=size)  # type: ignore[arg-type]
 
     def mesh_label(self) -> str:
         """The mesh in a few words, for headers and titles (:func:`mesh_label`)."""

@@ -38,39 +38,42 @@ def _run(ff: tools.FreeFem, folder: Path, body: str) -> tuple[int, str]:
     return run.returncode, run.log_path.read_text()
 
 
-# A P1 Laplacian on a cube with Dirichlet walls: SPD, its solution positive inside.
-_LAPLACE = """
-mesh3 Th = cube(6, 6, 6);
+def _laplace(grid: int = 6) -> str:
+    """A P1 Laplacian on a grid^3 cube with Dirichlet walls: SPD, its solution positive inside."""
+    return f"""
+mesh3 Th = cube({grid}, {grid}, {grid});
 fespace Vh(Th, P1);
 varf va(u, v) = int3d(Th)(dx(u)*dx(v) + dy(u)*dy(v) + dz(u)*dz(v)) + int3d(Th)(v) + on(1, 2, 3, 4, 5, 6, u = 0);
 real[int] b = va(0, Vh);
 """
 
 
-# The same system solved by FreeFEM's MUMPS_seq: x0, the reference.
-_REFERENCE = (
-    'load "MUMPS_seq"\n'
-    + _LAPLACE
-    + """
-matrix A0 = va(Vh, Vh, sym = 1);
+def _reference(grid: int = 6, tgv: str = "") -> str:
+    """The same system solved by FreeFEM's MUMPS_seq: x0, the reference (``tgv``, e.g.
+    ", tgv = -2", passed to the matrix's varf call)."""
+    return (
+        'load "MUMPS_seq"\n'
+        + _laplace(grid)
+        + f"""
+matrix A0 = va(Vh, Vh, sym = 1{tgv});
 set(A0, solver = "MUMPSSEQ", sym = 1);
 real[int] x0 = A0^-1 * b;
 """
-)
+    )
+
+
+_LAPLACE = _laplace()
+_REFERENCE = _reference()
 
 
 def _against_mumps_seq(
     ff: tools.FreeFem, folder: Path, lparams: str, grid: int = 6, tgv: str = ""
 ) -> tuple[str, float]:
-    """Solve _LAPLACE on a grid^3 cube with cupflow_mumps and ``lparams``, and with MUMPS_seq:
-    (the log, the max-norm difference relative to MUMPS_seq's solution)."""
+    """Solve the grid^3 Laplacian with cupflow_mumps and ``lparams``, and with MUMPS_seq: (the
+    log, the max-norm difference relative to MUMPS_seq's solution)."""
     body = (
-        'load "MUMPS_seq"\n'
-        + _LAPLACE.replace("cube(6, 6, 6)", f"cube({grid}, {grid}, {grid})")
+        _reference(grid, tgv)
         + f"""
-matrix A0 = va(Vh, Vh, sym = 1{tgv});
-set(A0, solver = "MUMPSSEQ", sym = 1);
-real[int] x0 = A0^-1 * b;
 matrix A = va(Vh, Vh, sym = 1{tgv});
 int[int] lp = [{lparams}];
 set(A, solver = "CUPFLOWMUMPS", sym = 1, lparams = lp);
@@ -148,12 +151,20 @@ cout << "cupflow-solved " << x.linfty << endl;
     assert "cupflow_mumps: factorisation failed" in out
 
 
-@pytest.mark.parametrize("bad", ["[1, 2, 3]", "[61, 1]"])
-def test_plugin_refuses_bad_parameters(ff: tools.FreeFem, tmp_path: Path, bad: str) -> None:
+@pytest.mark.parametrize(
+    ("bad", "why"),
+    [
+        ("[1, 2, 3]", "cupflow_mumps:"),
+        ("[61, 1]", "cupflow_mumps:"),
+        ("[-5, 0]", "cupflow_mumps: the low-rank tolerance's exponent must be 1..16"),
+    ],
+)
+def test_plugin_refuses_bad_parameters(ff: tools.FreeFem, tmp_path: Path, bad: str, why: str) -> None:
     body = _LAPLACE + f'matrix A = va(Vh, Vh);\nint[int] lp = {bad};\nset(A, solver = "CUPFLOWMUMPS", lparams = lp);\n'
     code, out = _run(ff, tmp_path, body)
     assert code != 0
     assert "cupflow_mumps:" in out
+    assert why in out
 
 
 @pytest.mark.parametrize("exponent", [6, 3])
@@ -180,13 +191,6 @@ def test_low_rank_factors_refine_or_fall_back_to_the_exact_answer(
     assert fell_back == (exponent == 3)
     if fell_back:
         assert len(factorised) == 2 and "low-rank" not in factorised[1]
-
-
-def test_low_rank_tolerance_out_of_range_stops_the_script(ff: tools.FreeFem, tmp_path: Path) -> None:
-    body = _LAPLACE + 'matrix A = va(Vh, Vh);\nint[int] lp = [-5, 0];\nset(A, solver = "CUPFLOWMUMPS", lparams = lp);\n'
-    code, out = _run(ff, tmp_path, body)
-    assert code != 0
-    assert "the low-rank tolerance's exponent must be 1..16" in out
 
 
 def test_ints_filter_refuses_what_is_not_an_integer() -> None:
