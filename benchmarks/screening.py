@@ -14,7 +14,7 @@ machine's load hits them alike; one process at a time, no pool.
 
 A candidate is ``name:key=value,...`` with the keys ``h`` (mesh_size), ``hc``
 (channel_size), ``he`` (edge_size), ``netgen`` (0/1), ``quad`` (default/exact),
-``solver`` (mumps/umfpack64), ``element`` (p2p1/p2); a key left out takes the
+``solver`` (mumps/umfpack64), ``element`` (p2p1/p2), ``mesher`` (gmsh/layers); a key left out takes the
 Fidelity's default for a mesh size given alone (uniform mesh, Netgen on,
 FreeFEM's quadrature, MUMPS, P2/P1).
 
@@ -90,10 +90,10 @@ def parse_fidelity(text: str) -> Fidelity:
             kw["netgen"] = value.lower() not in ("0", "false", "no", "off")
         elif key == "quad":
             kw["quadrature"] = value
-        elif key in ("solver", "element"):
+        elif key in ("solver", "element", "mesher"):
             kw[key] = value
         else:
-            raise SystemExit(f"unknown candidate key {key!r} (h, hc, he, netgen, quad, solver, element)")
+            raise SystemExit(f"unknown candidate key {key!r} (h, hc, he, netgen, quad, solver, element, mesher)")
     if "mesh_size" not in kw:
         raise SystemExit(f"candidate {text!r} needs h=")
     return Fidelity(**kw)

@@ -30,7 +30,7 @@ FIDELITY_ORDER = ("hyperelastic", "linear")
 SUBSTRATE_ORDER = ("rigid", "soft")
 
 #: The columns that tell one mesh from another (with the fidelity and the substrate).
-MESH_COLUMNS = ("mesh_size", "channel_size", "edge_size", "edge_mesh", "rim_size", "element")
+MESH_COLUMNS = ("mesh_size", "channel_size", "edge_size", "edge_mesh", "rim_size", "element", "mesher")
 
 _TOL = 1e-9
 
@@ -52,13 +52,19 @@ def _finite(v: object) -> bool:
 
 
 def row_mesh_label(
-    mesh_size: float, channel_size: float, edge_size: float, edge_mesh: str, rim_size: float, element: str
+    mesh_size: float,
+    channel_size: float,
+    edge_size: float,
+    edge_mesh: str,
+    rim_size: float,
+    element: str,
+    mesher: str = "gmsh",
 ) -> str:
     """The mesh of one row as headers and ``--mesh`` name it: ``2 / 1 / 0.065 mm (aniso)``, with
     the rim size when it differs from the edge size and the element when it is not ``p2p1``."""
     channel = channel_size if _finite(channel_size) else None
     edge = edge_size if _finite(edge_size) else None
-    text = mesh_label(float(mesh_size), channel, edge, edge_mesh or "iso")
+    text = mesh_label(float(mesh_size), channel, edge, edge_mesh or "iso", mesher or "gmsh")
     if _finite(rim_size) and not (edge is not None and abs(float(rim_size) - edge) <= _TOL):
         text += f", rim {float(rim_size):g} mm"
     if element and element != "p2p1":

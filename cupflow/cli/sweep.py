@@ -49,7 +49,9 @@ def _fid_text(f: Fidelity) -> str:
         sizes.append(f"{f.rim_size:g} across the rim")
     if f.rim_fallback is not None:
         sizes.append(f"rim fallback {f.rim_fallback:g}")
-    if not f.netgen:
+    if f.mesher == "layers":
+        sizes.append("the layered mesh of the plan")
+    elif not f.netgen:
         sizes.append("no Netgen pass")
     if f.quadrature != "default":
         sizes.append(f"{f.quadrature} quadrature")

@@ -13,6 +13,7 @@ import os
 from cupflow.errors import DesignError
 from cupflow.mesh.cup import build_cup_mesh
 from cupflow.mesh.gmsh import MeshInfo
+from cupflow.mesh.layers import build_layered_cup_mesh
 from cupflow.mesh.slab import build_soft_mesh
 from cupflow.model.design import Design, Substrate
 from cupflow.model.fidelity import Fidelity
@@ -24,6 +25,8 @@ def build_mesh(
     """Mesh ``design`` on ``substrate`` at ``fidelity``'s sizes, edge refinement and rim into ``path``;
     with ``contact`` (a pull), a soft slab is split from the base (its own nodes under it)."""
     if substrate.kind == "soft":
+        if fidelity.mesher != "gmsh":
+            raise DesignError(f"mesher {fidelity.mesher!r} is for the rigid substrate only; use 'gmsh'.")
         if fidelity.edge_mesh != "iso":
             raise DesignError(f"edge_mesh {fidelity.edge_mesh!r} is for the rigid substrate only; use 'iso'.")
         return build_soft_mesh(
@@ -36,6 +39,8 @@ def build_mesh(
             netgen=fidelity.netgen,
             split=contact,
         )
+    if fidelity.mesher == "layers":
+        return build_layered_cup_mesh(design, path, h=fidelity.mesh_size, h_channel=fidelity.h_channel)
     return build_cup_mesh(
         design,
         path,

@@ -84,7 +84,7 @@ def _outline_stretches(dense: Any, simplify: float) -> list[np.ndarray]:
     return stretches
 
 
-def _channel_loop(occ: Any, dense: Any, z: float, curves: str, simplify: float) -> int:
+def channel_loop(occ: Any, dense: Any, z: float, curves: str, simplify: float) -> int:
     """A closed OCC wire around the channel polygon at height z.
 
     ``curves="spline"``: interpolating splines through the thinned points, broken
@@ -223,7 +223,7 @@ def cut_cup(occ: Any, design: Design, dims: Any, dense: Any, curves: str, simpli
     """The cup's body as one OCC volume: the outline's cylinder minus the chamber and the channel."""
     body = _elliptic_cylinder(occ, dims.a_body, dims.b_body, 0.0, dims.H)
     chamber = _elliptic_cylinder(occ, dims.a, dims.b, 0.0, design.H4)
-    channel_face = occ.addPlaneSurface([_channel_loop(occ, dense, dims.z_channel_floor, curves, simplify)])
+    channel_face = occ.addPlaneSurface([channel_loop(occ, dense, dims.z_channel_floor, curves, simplify)])
     occ.synchronize()
     plan = occ.getMass(2, channel_face)
     if abs(plan - dense.area) > 2e-3 * dense.area:

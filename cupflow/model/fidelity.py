@@ -31,6 +31,12 @@ QUADRATURES = ("default", "exact")
 EDGE_MESHES = ("iso", "aniso")
 
 
+#: Who meshes the body: "gmsh", its 3D boolean and mesh (every substrate, every edge
+#: refinement), or "layers", the rigid-substrate cup as layers of its plan, unrefined
+#: (:mod:`cupflow.mesh.layers`: no 3D boolean, about a third of gmsh's meshing time).
+MESHERS = ("gmsh", "layers")
+
+
 #: The revision of the anisotropic mesher (:func:`cupflow.mesh.edges.adapt_to_edges`), in the case
 #: ids of ``edge_mesh="aniso"`` cases: its meshes, and so their F, change with it.  2: the
 #: first mmg3d pass floors the across size (``EDGE_ANISO_FIRST_FLOOR_MM``; F moved by up to
@@ -162,10 +168,22 @@ class Fidelity:
     # divergence: what a folding rim gives), solve the loads not reached again on a mesh with
     # this rim size; those results say so in their extras (``rim_fallback``).  None: no retry
     rim_fallback: float | None = None
+    # "gmsh" or "layers" (MESHERS): a layered mesh has no edge refinement, no Netgen pass and
+    # no slab
+    mesher: str = "gmsh"
 
     def __post_init__(self) -> None:
         if self.name not in FIDELITIES:
             raise DesignError(f"fidelity {self.name!r} is unknown; pick one of {', '.join(FIDELITIES)}.")
+        if self.mesher not in MESHERS:
+            raise DesignError(f"mesher {self.mesher!r} is unknown; pick one of {', '.join(MESHERS)}.")
+        if self.mesher == "layers":
+            if self.mesh_size is None or self.edge_size is not None or self.edge_mesh not in (None, "iso"):
+                raise DesignError(
+                    "mesher 'layers' meshes the plan at the sizes given, without edge refinement: give a "
+                    "mesh_size (and a channel_size), no edge_size or edge_mesh."
+                )
+            object.__setattr__(self, "netgen", False)  # no tetrahedra of its own to optimise
         production = self.mesh_size is None
         settings = SETTINGS[self.name]
         if self.edge_mesh is None:
@@ -262,7 +280,7 @@ class Fidelity:
 
     def mesh_label(self) -> str:
         """The mesh in a few words, for headers and titles (:func:`mesh_label`)."""
-        return mesh_label(self.mesh_size, self.channel_size, self.edge_size, self.edge_mesh)
+        return mesh_label(self.mesh_size, self.channel_size, self.edge_size, self.edge_mesh, self.mesher)
 
     def describe(self) -> str:
         """The fidelity and its mesh in a line: what a header names."""
@@ -301,30 +319,29 @@ class Fidelity:
             del d["rim_size"]
         if d["rim_fallback"] is None:
             del d["rim_fallback"]
+        if d["mesher"] == "gmsh":
+            del d["mesher"]
         return d
 
 
-#: The linear screening fidelity: ranks the 1008 designs of
-#: workflows/paper.toml cheaply.  A 4 mm mesh in the bulk and 1.5 mm on the
-#: channel walls (no edge refinement), gmsh's optimiser only (no Netgen pass:
-#: about 0.3 s less meshing) and the exact degree-2 quadrature (the same
-#: matrix, about a third less assembly); P2/P1 elements, MUMPS (UMFPACK64 is
-#: about 2x slower at this size), the same BCs and gas coupling as production.
+#: The linear screening fidelity: ranks the 1008 designs of workflows/paper.toml cheaply.  The
+#: layered mesh (:mod:`cupflow.mesh.layers`): the plan at 4 mm, 3 mm along the channel's
+#: outline, the channel's height in layers of at most 1.5 mm, the walls' and the chamber's of
+#: at most 4 mm; no edge refinement; the exact degree-2 quadrature (the same matrix, about a
+#: third less assembly); P2/P1 elements, the same BCs and gas coupling as production, and
+#: single-precision factors refined in double (``mumps-single``).  About 16-17 k unknowns.
 #: Chosen with
 #:     python benchmarks/screening.py --seed 0 --per-design    (and --seed 1)
-#: as the best-ranking candidate at about 1.6 s per design or less: against the
-#: graded mesh 2 / 1 / 0.5 mm on two stratified samples of 16 designs, Spearman's
-#: rho of F(16 kPa) 0.997 and 0.974 (0.992 over the 32; the uniform 2 mm mesh
-#: with Netgen: 0.986 at 1.6x the cost), median |F error| 6.5 % and 8.3 %; about
-#: 18 k unknowns, 1.5-1.6 s CPU per design (gmsh + FreeFEM + parsing; 2.3-2.4 s
-#: wall with other jobs holding the machine at load 3).  Its F is a ranking
-#: estimate (up to about 17 % of the largest |F| off), not a value to quote.
-#: Single-precision factors refined in double (``mumps-single``, the same numbers as MUMPS, so
-#: the same case ids): a third less memory and a little faster, design3 1.36-1.38 s against
-#: 1.53-1.56 s alone, a 2-worker sweep of 252 designs 3 min 25 s against 3 min 32 s
-#: (docs/performance.md, "Screening and its agreement").
+#: against the graded mesh 2 / 1 / 0.5 mm on two stratified samples of 16 designs, each
+#: candidate solved in turn on each design: 0.96-0.98 s a design against 1.45-1.51 s for gmsh's
+#: 4 / 1.5 mm mesh (its meshing 0.15-0.16 s against 0.51-0.52 s), Spearman's rho of F(16 kPa)
+#: 0.997 and 0.915 (gmsh's 0.997 and 0.974: the layers under-predict the designs with a 1 mm
+#: channel), the largest error 7.3 % and 9.4 % of the largest |F| (gmsh's 9.5 % and 16.7 %).
+#: Over all 1008 designs its ranking and gmsh's agree to a Spearman rho of 0.998, and the true top
+#: 10 lie within its best 118 (gmsh's: 100); docs/performance.md, "Screening and its agreement".
+#: Its F is a ranking estimate, not a value to quote.
 SCREENING = Fidelity(
-    name="linear", mesh_size=4.0, channel_size=1.5, netgen=False, quadrature="exact", solver="mumps-single"
+    name="linear", mesh_size=4.0, channel_size=3.0, mesher="layers", quadrature="exact", solver="mumps-single"
 )
 
 #: The shortlist of the designer's study (``cupflow sweep --shortlist M``): the screening's best
@@ -392,15 +409,22 @@ def sized(name: str, sizes: tuple[float, ...] | list[float], **options: Any) -> 
 
 
 def mesh_label(
-    mesh_size: float, channel_size: float | None = None, edge_size: float | None = None, edge_mesh: str | None = "iso"
+    mesh_size: float,
+    channel_size: float | None = None,
+    edge_size: float | None = None,
+    edge_mesh: str | None = "iso",
+    mesher: str | None = "gmsh",
 ) -> str:
-    """``2 / 1 / 0.065 mm (aniso)``: the bulk, channel-wall and edge sizes, as the results' columns hold them."""
+    """``2 / 1 / 0.065 mm (aniso)``: the bulk, channel-wall and edge sizes, as the results' columns
+    hold them; ``4 / 3 mm (layers)`` for a layered mesh."""
     sizes = [mesh_size]
     if channel_size is not None and channel_size == channel_size and (channel_size != mesh_size or edge_size):
         sizes.append(channel_size)
     if edge_size is not None and edge_size == edge_size:  # NaN: no edge refinement (a results file's column)
         sizes.append(edge_size)
     text = " / ".join(f"{v:g}" for v in sizes) + " mm"
+    if mesher == "layers":
+        return f"{text} (layers)"
     if len(sizes) == 1:
         return f"uniform {text}"
     return f"{text} (aniso)" if edge_mesh == "aniso" else text

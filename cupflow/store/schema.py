@@ -30,7 +30,9 @@ SCHEMA_NAME = "cupflow-results"
 #: -2 file reads with them missing, and an append adds them and raises its version.
 #: 4: a pull's press before the actuation (``press_N``); an older file reads with it missing (its
 #: pulls were not pressed), and an append adds it and raises its version.
-SCHEMA_VERSION = 4
+#: 5: the mesher (``mesher``: gmsh or layers); an older file reads with it missing (its meshes were
+#: gmsh's), and an append adds it and raises its version.
+SCHEMA_VERSION = 5
 
 #: The status of an envelope's load past its limit point: not a failure, the end of its curve.
 BEYOND_LIMIT = "beyond_limit"
@@ -64,6 +66,7 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("channel_size", "f8", "mm"),
     ("edge_size", "f8", "mm"),
     ("edge_mesh", "str", ""),
+    ("mesher", "str", ""),
     ("rim_size", "f8", "mm"),
     ("rim_fallback", "f8", "mm"),
     ("element", "str", ""),
@@ -139,6 +142,8 @@ COLUMN_DESCRIPTIONS: dict[str, str] = {
     "channel_size": "element size on the channel walls (NaN: mesh_size)",
     "edge_size": "element size at the singular edges (NaN: not refined)",
     "edge_mesh": "edge refinement: iso (gmsh, along and across the edges) or aniso (mmg3d, across only)",
+    "mesher": "who meshed the body: gmsh (3D) or layers (the rigid cup as layers of its plan); empty in a "
+    "file of schema version 4 or older, whose meshes were gmsh's",
     "rim_size": "aniso: element size across the chamber's rim (NaN: edge_size)",
     "rim_fallback": "aniso, hyperelastic: rim size of the retry for loads the first mesh missed (NaN: none)",
     "element": "finite element: p2p1 (Taylor-Hood) or p2",
@@ -274,6 +279,7 @@ def case_record(
         "channel_size": fidelity.channel_size,
         "edge_size": fidelity.edge_size,
         "edge_mesh": fidelity.edge_mesh,
+        "mesher": fidelity.mesher,
         "rim_size": fidelity.rim_size,
         "rim_fallback": fidelity.rim_fallback,
         "element": fidelity.element,

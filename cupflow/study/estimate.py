@@ -20,7 +20,8 @@ from cupflow.study.plan import Plan
 #: by fidelity and mesh (docs/performance.md, "Screening and its agreement" and "The full study
 #: wall time"): the forecast when neither earlier results nor a calibration solve are at hand.
 CASE_SECONDS: dict[tuple[str, str], float] = {
-    ("linear", mesh_label(4.0, 1.5)): 1.53 / 3,  # the screening mesh: 1008 designs in 12 min 53 s
+    ("linear", mesh_label(4.0, 3.0, mesher="layers")): 1.19 / 3,  # the screening mesh: 1008 designs in 10 min 01 s
+    ("linear", mesh_label(4.0, 1.5)): 1.53 / 3,  # gmsh's 4 / 1.5 mm: 1008 designs in 12 min 53 s
     ("linear", mesh_label(1.0)): 12.0 / 3,  # the make targets' uniform 1 mm screening
     ("linear", mesh_label(1.19, 0.595, 0.297)): 105.0 / 3,  # the linear production mesh
     ("hyperelastic", mesh_label(2.0)): 1943.0 * 2 / 1008 / 3,  # the shortlist's: 1008 designs in 32 min 23 s

@@ -292,23 +292,20 @@ def freefem_measures(path: Path, labels: dict[str, int], workdir: Path) -> tuple
     return float(out["volume"]), float(out["measure"]), areas
 
 
-def test_freefem_reads_every_cup_label(cup_meshes, tmp_path):
-    path, _ = cup_meshes("design1", SIZES[0])
+def assert_freefem_reads(path: Path, workdir: Path, groups: tuple[str, ...]) -> None:
+    """FreeFEM's volume and every label's area are the file's own, and ``groups`` are not empty."""
     volume, areas = mesh_volume_and_areas(path)
-    ff_volume, ff_measure, ff_areas = freefem_measures(path, SURFACES, tmp_path)
+    ff_volume, ff_measure, ff_areas = freefem_measures(path, SURFACES, workdir)
     assert ff_volume == pytest.approx(volume, rel=1e-8)
     assert ff_measure == pytest.approx(volume, rel=1e-8)
     for g in SURFACES:
         assert ff_areas[g] == pytest.approx(areas.get(g, 0.0), rel=1e-8, abs=1e-12), g
-    assert all(ff_areas[g] > 0 for g in CUP_GROUPS)
+    assert all(ff_areas[g] > 0 for g in groups)
+
+
+def test_freefem_reads_every_cup_label(cup_meshes, tmp_path):
+    assert_freefem_reads(cup_meshes("design1", SIZES[0])[0], tmp_path, CUP_GROUPS)
 
 
 def test_freefem_reads_every_sphere_label(sphere_meshes, tmp_path):
-    path, _ = sphere_meshes[0.4]
-    volume, areas = mesh_volume_and_areas(path)
-    ff_volume, ff_measure, ff_areas = freefem_measures(path, SURFACES, tmp_path)
-    assert ff_volume == pytest.approx(volume, rel=1e-8)
-    assert ff_measure == pytest.approx(volume, rel=1e-8)
-    for g in SURFACES:
-        assert ff_areas[g] == pytest.approx(areas.get(g, 0.0), rel=1e-8, abs=1e-12), g
-    assert all(ff_areas[g] > 0 for g in ("chamber", "free", "sym_x", "sym_y", "sym_z"))
+    assert_freefem_reads(sphere_meshes[0.4][0], tmp_path, ("chamber", "free", "sym_x", "sym_y", "sym_z"))

@@ -24,6 +24,7 @@ HYPER = Fidelity(name="hyperelastic")  # production: 2 / 1 / 0.065 mm (aniso), r
 LINEAR_PROD = Fidelity(name="linear")  # production: 1.19 / 0.595 / 0.297 mm
 UNIFORM = Fidelity(name="linear", mesh_size=2.0)
 UNIFORM3 = Fidelity(name="hyperelastic", mesh_size=3.0)  # a pull's coarse mesh
+GMSH_SCREEN = Fidelity(name="linear", mesh_size=4.0, channel_size=1.5, netgen=False, quadrature="exact")
 
 
 def _records(fid, designs=range(6), substrate=None, scale=1.0, loads=(9.0, 16.0)):
@@ -44,7 +45,7 @@ def mixed(tmp_path_factory):
     path = tmp_path_factory.mktemp("groups") / "mixed.h5"
     write_records(
         path,
-        _records(SCREENING)
+        _records(GMSH_SCREEN)
         + _records(UNIFORM, scale=0.9)
         + _records(LINEAR_PROD, scale=0.95)
         + _records(HYPER, designs=(3, 4, 5), scale=1.1),
@@ -57,6 +58,10 @@ def test_mesh_labels_are_those_of_the_model():
     assert row_mesh_label(2.0, float("nan"), float("nan"), "", float("nan"), "p2p1") == "uniform 2 mm"
     assert row_mesh_label(2.0, 1.0, 0.065, "aniso", float("nan"), "p2p1") == mesh_label(2.0, 1.0, 0.065, "aniso")
     assert row_mesh_label(2.0, 1.0, 0.065, "aniso", 0.25, "p2") == "2 / 1 / 0.065 mm (aniso), rim 0.25 mm, p2"
+    # the screening's layered mesh says so; a file of schema 4 or older has no mesher: gmsh's
+    assert row_mesh_label(4.0, 3.0, float("nan"), "iso", float("nan"), "p2p1", "layers") == "4 / 3 mm (layers)"
+    assert SCREENING.mesh_label() == "4 / 3 mm (layers)"
+    assert row_mesh_label(4.0, 3.0, float("nan"), "iso", float("nan"), "p2p1", "") == "4 / 3 mm"
 
 
 def test_the_most_accurate_group_is_the_default(mixed):
@@ -123,7 +128,7 @@ def test_rigid_and_soft_pair_on_each_substrates_own_production_mesh(tmp_path):
     soft_fid = HYPER.for_substrate("soft")
     assert soft_fid.mesh_label() != HYPER.mesh_label()
     rigid_path, soft_path = tmp_path / "rigid.h5", tmp_path / "soft.h5"
-    write_records(rigid_path, _records(HYPER) + _records(SCREENING))
+    write_records(rigid_path, _records(HYPER) + _records(GMSH_SCREEN))
     write_records(soft_path, _records(soft_fid, designs=(4, 5), substrate=Substrate(kind="soft"), scale=0.8))
     import pandas as pd
 

@@ -168,6 +168,7 @@ ADDED = {
         "pull_curve",
     ),
     4: ("press_N",),
+    5: ("mesher",),
 }
 
 
@@ -217,7 +218,7 @@ def test_a_version_1_file_reads_as_attachment_cases_and_an_append_raises_its_ver
     env = [dict(r, scenario="envelope", p_crit_kPa=7.0) for r in _records(preset("design2"))]
     write_records(path, env)
     with h5py.File(path) as f:
-        assert f.attrs["schema_version"] == SCHEMA_VERSION == 4
+        assert f.attrs["schema_version"] == SCHEMA_VERSION == 5
     df = read_results(path)
     assert list(df["scenario"]) == ["attachment"] * 3 + ["envelope"] * 3
     assert df["p_crit_kPa"].iloc[:3].isna().all() and (df["p_crit_kPa"].iloc[3:] == 7.0).all()
@@ -593,7 +594,7 @@ def test_a_version_3_file_reads_its_pulls_as_unpressed_and_ranks_them_beside_pre
                                mesh_size=3.0), "pull-normal", PullSettings(0.5, 5.0, 0.1, 0.5))  # fmt: skip
     write_records(path, pressed)
     with h5py.File(path) as f:
-        assert f.attrs["schema_version"] == SCHEMA_VERSION == 4 and f["cases"]["press_N"].attrs["units"] == "N"
+        assert f.attrs["schema_version"] == SCHEMA_VERSION == 5 and f["cases"]["press_N"].attrs["units"] == "N"
     df = read_results(path)
     assert df["press_N"].iloc[:2].isna().all() and (df["press_N"].iloc[2:] == 0.5).all()
     with pytest.raises(SpecError, match=re.escape("pressed on with 0 N, 0.5 N; choose one with --press")):
@@ -605,3 +606,25 @@ def test_a_version_3_file_reads_its_pulls_as_unpressed_and_ranks_them_beside_pre
     assert set(firm.cases["design"]) == {preset("design2").label()} and "pressed on with 0.5 N" in firm.pulled
     with pytest.raises(SpecError, match=re.escape("no pull-normal cases at mu 0.5 pressed on with 1 N")):
         choose(df, scenario="pull-normal", press=1)
+
+
+def test_a_version_4_file_reads_its_meshes_as_gmshs_and_an_append_names_the_mesher(tmp_path):
+    """Schema 5 added the mesher: a version-4 file's rows read with it empty and are labelled as
+    gmsh's meshes; an appended layered case says so in its column and its mesh label."""
+    from cupflow.analysis.groups import mesh_labels
+    from cupflow.model.fidelity import SCREENING
+
+    path = tmp_path / "r.h5"
+    gmsh_screen = Fidelity(name="linear", mesh_size=4.0, channel_size=3.0)
+    d = preset("design3")
+    res = LoadResult(16.0, "ok", dV_mm3=1.0, dP_kPa=0.1, F_N=-0.05, V0_mm3=d.V0)
+    write_records(path, [case_record(d, Substrate(), gmsh_screen, 16.0, res)])
+    _as_version(path, 4)
+    assert list(read_results(path)["mesher"]) == [""]
+    write_records(path, [case_record(d, Substrate(), SCREENING, 16.0, res)])
+    with h5py.File(path) as f:
+        assert f.attrs["schema_version"] == SCHEMA_VERSION == 5
+    df = read_results(path)
+    assert list(df["mesher"]) == ["", "layers"]
+    assert list(mesh_labels(df)) == ["4 / 3 mm", "4 / 3 mm (layers)"]
+    assert df["case_id"].nunique() == 2  # the two meshes are two cases

@@ -5,10 +5,10 @@ of design1's rim") walks its first, fine-rimmed mesh up to the fold, gives up an
 loads left again on the coarser rim of ``Fidelity.rim_fallback``: two meshes and two walks.
 When the fold is forecast, the design goes to the coarser rim at once: one mesh, one walk.
 
-The forecast is the screening's linear field (:data:`~cupflow.model.fidelity.SCREENING`, about
-2 s a design) at the largest load: the mean, over the tetrahedra that touch the chamber's
-rim, of the smallest principal strain.  A rim crushed beyond :data:`FOLD_RIM_STRAIN` is taken to
-fold.  The threshold and how it was chosen: docs/performance.md, "The fold forecast".
+The forecast is a coarse linear field (:data:`FORECAST`, about 2 s a design) at the largest load:
+the mean, over the tetrahedra that touch the chamber's rim, of the smallest principal strain.
+A rim crushed beyond :data:`FOLD_RIM_STRAIN` is taken to fold.  The threshold and how it was
+chosen: docs/performance.md, "The fold forecast".
 """
 
 from __future__ import annotations
@@ -26,13 +26,21 @@ from cupflow.errors import SolveError
 from cupflow.fidelities import linear
 from cupflow.model import geometry
 from cupflow.model.design import Design, Substrate
-from cupflow.model.fidelity import SCREENING
+from cupflow.model.fidelity import Fidelity
 
-#: The rim's mean smallest principal strain (screening estimate, at the largest load) at or
+#: The forecast's fidelity: linear on gmsh's 4 mm mesh with 1.5 mm on the channel walls (no
+#: Netgen pass, the exact quadrature).  Its tetrahedra touch the rim with gmsh's own grading,
+#: which :data:`FOLD_RIM_STRAIN` was measured on; the screening's layered mesh grades the rim
+#: otherwise, so the forecast keeps this one.
+FORECAST = Fidelity(
+    name="linear", mesh_size=4.0, channel_size=1.5, netgen=False, quadrature="exact", solver="mumps-single"
+)
+
+#: The rim's mean smallest principal strain (the forecast's linear estimate, at the largest load) at or
 #: below which the rim is taken to fold.  At 16 kPa it separates the twelve designs of the
 #: H1-4-1-1 family in workflows/paper.toml (-0.094 to -0.088) from the other 996 (-0.084 and
 #: above); the folds seen at production are all of that family (docs/performance.md, "The fold
-#: forecast").  The value belongs to SCREENING's mesh: a change to SCREENING needs it measured
+#: forecast").  The value belongs to FORECAST's mesh: a change to FORECAST needs it measured
 #: again (benchmarks/fold_forecast.py).
 FOLD_RIM_STRAIN = -0.086
 
@@ -46,7 +54,7 @@ _ON_RIM_MM = 1e-3
 
 @dataclass(frozen=True)
 class Forecast:
-    """What the screening field says of the rim at ``load_kPa``."""
+    """What the forecast's linear field says of the rim at ``load_kPa``."""
 
     rim_strain: float
     load_kPa: float
@@ -60,7 +68,7 @@ class Forecast:
     def reason(self) -> str:
         return (
             f"fold forecast: the rim's mean smallest principal strain at {self.load_kPa:g} kPa, "
-            f"by the screening's linear field, is {self.rim_strain:.4f}, at or below {FOLD_RIM_STRAIN:g}"
+            f"by the forecast's linear field, is {self.rim_strain:.4f}, at or below {FOLD_RIM_STRAIN:g}"
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -96,7 +104,7 @@ def rim_strain(design: Design, points: np.ndarray, tets: np.ndarray, u: np.ndarr
     """The mean smallest principal strain over the tetrahedra at the rim, and their number."""
     at_rim = rim_tetrahedra(design, points, tets)
     if not at_rim.any():
-        raise SolveError("the screening mesh has no tetrahedron at the chamber's rim")
+        raise SolveError("the forecast's mesh has no tetrahedron at the chamber's rim")
     strains = smallest_principal_strain(points, tets[at_rim], u)
     return float(np.mean(strains)), int(at_rim.sum())
 
@@ -110,25 +118,23 @@ def forecast(
     templates: str | os.PathLike[str] | None,
     timeout: float | None,
 ) -> Forecast:
-    """Solve the screening in ``wd / FORECAST_DIR`` and read the rim's strain at ``load`` kPa.
+    """Solve the forecast's linear field in ``wd / FORECAST_DIR`` and read the rim's strain at ``load`` kPa.
 
-    Raises MeshError or SolveError when the screening fails; the caller then goes without one.
+    Raises MeshError or SolveError when that solve fails; the caller then goes without one.
     """
     import meshio
 
     t0 = time.perf_counter()
     sub = wd / FORECAST_DIR
     sub.mkdir(exist_ok=True)
-    report = linear.run(
-        design, substrate, [load], SCREENING, sub, keep=sub, templates=templates, timeout=timeout, t0=t0
-    )
+    report = linear.run(design, substrate, [load], FORECAST, sub, keep=sub, templates=templates, timeout=timeout, t0=t0)
     r = report.results[0]
     if not r.ok:
-        raise SolveError(f"the screening did not reach {load:g} kPa: {r.reason}")
+        raise SolveError(f"the forecast's solve did not reach {load:g} kPa: {r.reason}")
     try:
         field = meshio.read(sub / linear.vtu_name(load))
     except Exception as err:  # meshio raises many kinds on a damaged file
-        raise SolveError(f"could not read the screening's field: {err}") from err
+        raise SolveError(f"could not read the forecast's field: {err}") from err
     tets = field.cells_dict["tetra"]
     value, count = rim_strain(design, field.points, tets, field.point_data["displacement"])
     if not math.isfinite(value):
