@@ -30,9 +30,9 @@ from cupflow.study.plan import Plan, make_plan, plan_for, stored_status, stratif
 DEFAULT_REFINE_TOP = 12
 
 #: M of the designer's study: the screening's best M go to the shortlist
-#: (:data:`~cupflow.model.fidelity.SHORTLIST`).  Measured: the shortlist fidelity's top 50 (so
-#: the production top 10) lie within the linear screening's top 104, design1 at 100; 150 leaves a
-#: margin of half.
+#: (:data:`~cupflow.model.fidelity.SHORTLIST`).  Measured: the shortlist fidelity's top 24 (so
+#: the production top 10) lie within the layered screening's top 118, design1 at 118; 150 leaves a
+#: margin of a quarter (docs/performance.md, "The designer's study").
 DEFAULT_SHORTLIST = 150
 
 

@@ -2,11 +2,10 @@
 
 Volume and areas are read back from the written file and compared with the closed forms of
 :mod:`cupflow.model.geometry`.  The plan's ellipses and the channel's outline are chords of the
-true curves, so the volume, the chamber's and the free areas are a little short of the closed
-forms (relative error below ``c * h**2`` with ``c`` from what was measured over the designs
-below at h = 4 and 2 mm, largest seen in brackets): volume 1e-3 (0.3e-3), chamber 1e-3 (0.4e-3),
-free 1e-3 (0.3e-3), channel 2e-3 (0.4e-3); the base is the ring between two chorded ellipses
-(1e-3 (0.2e-3)).
+true curves, so every quantity is a little short of its closed form: the relative error is below
+``c * h**2``, ``c`` set from what was measured over the designs below at h = 4 and 2 mm (the
+largest seen, in units of h^2, in brackets): volume 1e-3 (0.78e-3), base 1e-4 (0.55e-4), chamber
+1.2e-3 (0.94e-3), free 0.6e-3 (0.51e-3), channel 2e-3 (0.96e-3).
 """
 
 from __future__ import annotations
@@ -32,7 +31,7 @@ DESIGNS = {
     "R2_W1_H2.5-2-1-1.5": Design(R=2, W=1.0, H1=2.5, H2=2, H3=1, H4=1.5),
 }
 GROUPS = ("base", "chamber", "channel", "free")
-C_TOL = {"volume": 1e-3, "base": 1e-3, "chamber": 1e-3, "free": 1e-3, "channel": 2e-3}
+C_TOL = {"volume": 1e-3, "base": 1e-4, "chamber": 1.2e-3, "free": 0.6e-3, "channel": 2e-3}
 SIZES = ((4.0, 3.0), (2.0, 1.0))
 
 
@@ -59,7 +58,7 @@ def test_layered_volume_and_areas_match_closed_forms(layered, name, h, hc):
     errors = {"volume": (volume - ref["volume"]) / ref["volume"]}
     errors.update({g: (areas[g] - ref[g]) / ref[g] for g in GROUPS})
     for key, err in errors.items():
-        assert abs(err) <= C_TOL[key] * h**2, f"{name} h={h}: {key} off by {err:+.2e}"
+        assert -C_TOL[key] * h**2 <= err <= 0.0, f"{name} h={h}: {key} off by {err:+.2e}"  # chords fall inside
     assert info.volume == pytest.approx(volume, rel=1e-12)
     for g in GROUPS:
         assert info.group_areas[g] == pytest.approx(areas[g], rel=1e-12)
