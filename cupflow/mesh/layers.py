@@ -23,7 +23,7 @@ import shapely
 
 from cupflow.errors import MeshError
 from cupflow.mesh.gmsh import Gmsh, MeshInfo, check_sizes
-from cupflow.mesh.solids import CHANNEL_SIMPLIFY_MM, channel_loop
+from cupflow.mesh.solids import CHANNEL_SIMPLIFY_MM, channel_loop, ellipse_face
 from cupflow.model import geometry
 from cupflow.model.labels import SURFACES, VOLUMES
 
@@ -52,14 +52,15 @@ def build_layered_cup_mesh(
     The plan is meshed at ``h``, its channel outline at ``h_channel`` (default ``h``); the
     chamber's and the walls' heights are cut into layers no thicker than ``h``, the channel's
     into layers no thicker than ``h_channel`` / :data:`CHANNEL_LAYERS`.  Surfaces are labelled as
-    :func:`cupflow.mesh.cup.build_cup_mesh` labels them, the volume body; ASCII MSH 2.2.
+    :func:`cupflow.mesh.cup.build_cup_mesh` labels them, the volume body; ASCII MSH 2.2.  The
+    MeshInfo's areas and volume are the mesh's own (its chords), not a CAD model's.
     """
     hc = min(check_sizes(h, h_channel), h)
     dims = geometry.dimensions(design)
     dense = geometry.channel_polygon(design)
     t0 = time.perf_counter()
     with Gmsh(f"plan_{design.label()}", verbosity=verbosity, what=f"the plan of {design.label()} at h = {h:g} mm"):
-        xy, tris, void = _plan(design, dims, dense, h, hc, simplify, curves)
+        xy, tris, void = _plan(dims, dense, h, hc, simplify, curves)
     heights = [
         (design.H4, CHAMBER_VOID, h),
         (design.H3, BODY, h),
@@ -98,14 +99,14 @@ def build_layered_cup_mesh(
 
 
 def _plan(
-    design: Design, dims: geometry.Dimensions, dense: shapely.Polygon, h: float, hc: float, simplify: float, curves: str
+    dims: geometry.Dimensions, dense: shapely.Polygon, h: float, hc: float, simplify: float, curves: str
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The plan's triangles (points, triangles as point indices) and each triangle's void:
     CHAMBER_VOID inside the chamber's ellipse, CHANNEL_VOID inside the channel, BODY elsewhere
     (a triangle under both is CHAMBER_VOID | CHANNEL_VOID)."""
     occ = gmsh.model.occ
-    body = _ellipse_face(occ, dims.a_body, dims.b_body)
-    chamber = _ellipse_face(occ, dims.a, dims.b)
+    body = ellipse_face(occ, dims.a_body, dims.b_body)
+    chamber = ellipse_face(occ, dims.a, dims.b)
     channel = occ.addPlaneSurface([channel_loop(occ, dense, 0.0, curves, simplify)])
     _, parts = occ.fragment([(2, body)], [(2, chamber), (2, channel)])
     occ.synchronize()
@@ -138,15 +139,6 @@ def _plan(
         void.append(np.full(len(t), under))
     used, inverse = np.unique(np.concatenate(tris).ravel(), return_inverse=True)
     return xy[used], inverse.reshape(-1, 3), np.concatenate(void)
-
-
-def _ellipse_face(occ: object, a: float, b: float) -> int:
-    if a >= b:
-        curve = occ.addEllipse(0, 0, 0, a, b)  # type: ignore[attr-defined]
-    else:  # OCC wants the major radius first: build along x, then turn by 90 degrees
-        curve = occ.addEllipse(0, 0, 0, b, a)  # type: ignore[attr-defined]
-        occ.rotate([(1, curve)], 0, 0, 0, 0, 0, 1, math.pi / 2)  # type: ignore[attr-defined]
-    return int(occ.addPlaneSurface([occ.addCurveLoop([curve])]))  # type: ignore[attr-defined]
 
 
 def _extrude(tris: np.ndarray, n_points: int, void: np.ndarray, fill: list[int]) -> tuple[np.ndarray, np.ndarray]:

@@ -171,15 +171,19 @@ def _to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.norm(p - a - t[:, None] * ab, axis=1)
 
 
-def _elliptic_cylinder(occ: Any, a: float, b: float, z0: float, height: float) -> int:
-    """Volume tag of the elliptic cylinder x^2/a^2 + y^2/b^2 <= 1, z0 <= z <= z0 + height."""
+def ellipse_face(occ: Any, a: float, b: float, z0: float = 0.0) -> int:
+    """Face tag of the ellipse x^2/a^2 + y^2/b^2 <= 1 at z = z0."""
     if a >= b:
         curve = occ.addEllipse(0, 0, z0, a, b)
     else:  # OCC wants the major radius first: build along x, then turn by 90 degrees
         curve = occ.addEllipse(0, 0, z0, b, a)
         occ.rotate([(1, curve)], 0, 0, 0, 0, 0, 1, math.pi / 2)
-    face = occ.addPlaneSurface([occ.addCurveLoop([curve])])
-    return _extruded_volume(occ, face, height)
+    return int(occ.addPlaneSurface([occ.addCurveLoop([curve])]))
+
+
+def _elliptic_cylinder(occ: Any, a: float, b: float, z0: float, height: float) -> int:
+    """Volume tag of the elliptic cylinder x^2/a^2 + y^2/b^2 <= 1, z0 <= z <= z0 + height."""
+    return _extruded_volume(occ, ellipse_face(occ, a, b, z0), height)
 
 
 def _extruded_volume(occ: Any, face: int, height: float) -> int:
