@@ -116,7 +116,7 @@ def _echo_table(design: Design, fid: Fidelity, report: SolveReport, soft: bool) 
     if ahead is not None:
         f = ahead["forecast"]
         click.echo(
-            f"The rim was forecast to fold (the screening's rim strain at {f['load_kPa']:g} kPa is "
+            f"The rim was forecast to fold (the coarse linear rim strain at {f['load_kPa']:g} kPa is "
             f"{f['rim_strain']:.3f}, at or below {f['threshold']:g}): every load was solved on the "
             f"{ahead['rim_size_mm']:g} mm rim."
         )
