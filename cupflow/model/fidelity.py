@@ -337,8 +337,8 @@ class Fidelity:
 #: 4 / 1.5 mm mesh (its meshing 0.15-0.16 s against 0.51-0.52 s), Spearman's rho of F(16 kPa)
 #: 0.997 and 0.915 (gmsh's 0.997 and 0.974: the layers under-predict the designs with a 1 mm
 #: channel), the largest error 7.3 % and 9.4 % of the largest |F| (gmsh's 9.5 % and 16.7 %).
-#: Over all 1008 designs its ranking and gmsh's agree to a Spearman rho of 0.998, and the true top
-#: 10 lie within its best 118 (gmsh's: 100); docs/performance.md, "Screening and its agreement".
+#: Over all 1008 designs the true top 10 lie within its best 118 (gmsh's: 100); docs/performance.md,
+#: "Screening and its agreement".
 #: Its F is a ranking estimate, not a value to quote.
 SCREENING = Fidelity(
     name="linear", mesh_size=4.0, channel_size=3.0, mesher="layers", quadrature="exact", solver="mumps-single"
