@@ -22,6 +22,7 @@ import numpy as np
 import shapely
 
 from cupflow.errors import MeshError
+from cupflow.mesh.edges import write_msh
 from cupflow.mesh.gmsh import Gmsh, MeshInfo, check_sizes
 from cupflow.mesh.solids import CHANNEL_SIMPLIFY_MM, channel_loop, ellipse_face
 from cupflow.model import geometry
@@ -78,23 +79,18 @@ def build_layered_cup_mesh(
     tets = _positive(points, tets)
     faces, labels = _boundary(points, tets, kind, dims.H)
     body = tets[kind == BODY]
-    used, inverse = np.unique(np.concatenate([body.ravel(), faces.ravel()]), return_inverse=True)
-    body_n = inverse[: body.size].reshape(body.shape)
-    faces_n = inverse[body.size :].reshape(faces.shape)
-    pts = points[used]
     Path(out_path).parent.mkdir(parents=True, exist_ok=True)
-    _write_msh22(out_path, pts, body_n, faces_n, labels)
-    areas = _areas(pts, faces_n, labels)
-    volume = float(np.abs(_signed_volumes(pts, body_n)).sum())
+    # only the points the body uses are written (write_msh renumbers them)
+    write_msh(out_path, points, body, np.full(len(body), VOLUMES["body"]), faces, labels)
     return MeshInfo(
         path=str(out_path),
         h=h,
-        nodes=len(pts),
-        tetrahedra=len(body_n),
-        triangles=len(faces_n),
+        nodes=len(np.unique(body)),
+        tetrahedra=len(body),
+        triangles=len(faces),
         seconds=time.perf_counter() - t0,
-        group_areas=areas,
-        volume=volume,
+        group_areas=_areas(points, faces, labels),
+        volume=float(_signed_volumes(points, body).sum()),
     )
 
 
@@ -216,28 +212,3 @@ def _areas(points: np.ndarray, faces: np.ndarray, labels: np.ndarray) -> dict[st
     p = points[faces]
     area = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1) / 2
     return {name: float(area[labels == tag].sum()) for name, tag in SURFACES.items() if np.any(labels == tag)}
-
-
-def _write_msh22(
-    path: str | os.PathLike[str], points: np.ndarray, tets: np.ndarray, faces: np.ndarray, labels: np.ndarray
-) -> None:
-    """ASCII MSH 2.2 (what FreeFEM reads with its labels): the boundary triangles with their
-    surface labels, then the tetrahedra of the body."""
-    names = sorted({int(t) for t in labels})
-    by_tag = {v: k for k, v in SURFACES.items()}
-    lines = ["$MeshFormat", "2.2 0 8", "$EndMeshFormat", "$PhysicalNames", str(len(names) + 1)]
-    lines += [f'2 {t} "{by_tag[t]}"' for t in names]
-    lines += [f'3 {VOLUMES["body"]} "body"', "$EndPhysicalNames", "$Nodes", str(len(points))]
-    ids = np.arange(1, len(points) + 1)
-    lines += [f"{i} {x:.17g} {y:.17g} {z:.17g}" for i, (x, y, z) in zip(ids, points.tolist(), strict=True)]
-    lines += ["$EndNodes", "$Elements", str(len(faces) + len(tets))]
-    n = 0
-    for (a, b, c), t in zip((faces + 1).tolist(), labels.tolist(), strict=True):
-        n += 1
-        lines.append(f"{n} 2 2 {t} {t} {a} {b} {c}")
-    vol = VOLUMES["body"]
-    for a, b, c, d in (tets + 1).tolist():
-        n += 1
-        lines.append(f"{n} 4 2 {vol} {vol} {a} {b} {c} {d}")
-    lines.append("$EndElements")
-    Path(path).write_text("\n".join(lines) + "\n")
