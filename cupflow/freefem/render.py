@@ -17,6 +17,7 @@ is a symlink to it, which setuptools follows when it builds a wheel, so a plain
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import re
@@ -195,13 +196,24 @@ def _finalize(value: Any) -> Any:
 
 
 def environment(templates: str | os.PathLike[str] | None = None) -> jinja2.Environment:
-    """A strict Jinja2 environment: the user's folder first, then the packaged templates."""
-    search = []
+    """A strict Jinja2 environment: the user's folder first, then the packaged templates.
+
+    One environment per folder for the process's life: compiling the templates was
+    about 45 ms of a screening design's 1.1 s.  Its loader checks each template's
+    modification time when it is asked for, so an edited template is compiled again.
+    """
+    folder = None
     if templates is not None:
-        folder = Path(templates)
-        if not folder.is_dir():
-            raise RenderError(f"templates folder {str(folder)!r} does not exist.")
-        search.append(str(folder))
+        path = Path(templates)
+        if not path.is_dir():
+            raise RenderError(f"templates folder {str(path)!r} does not exist.")
+        folder = str(path.resolve())
+    return _environment(folder)
+
+
+@functools.lru_cache(maxsize=8)
+def _environment(folder: str | None) -> jinja2.Environment:
+    search = [] if folder is None else [folder]
     search.append(str(packaged_templates()))
     env = jinja2.Environment(
         loader=jinja2.FileSystemLoader(search),

@@ -27,6 +27,12 @@ from cupflow.freefem import render, tools
 DEFAULT_TIMEOUT_S = 3600.0
 
 
+#: Seconds between looks at a running FreeFEM's memory: the first pause, then 1.5 times
+#: the last, up to the most.  Each look (reading ``/proc/<pid>/status``) is CPU taken from
+#: a worker solving beside this one; a screening design's FreeFEM runs 0.8 s.
+POLL_FIRST_S = 0.002
+POLL_MAX_S = 0.02
+
 #: Lines of the log quoted in a SolveError.
 LOG_TAIL_LINES = 15
 
@@ -111,7 +117,8 @@ def run_freefem(
             raise SolveError(f"could not start {ff.binary}: {err}") from err
         timed_out = False
         hwm_kb = 0
-        name = Path(ff.binary).name[:15]  # the kernel's comm field: 15 characters
+        pause = POLL_FIRST_S
+        name = Path(ff.binary).name[:15].encode()  # the kernel's comm field: 15 characters
         try:
             while True:
                 hwm_kb = max(hwm_kb, _vm_hwm_kb(proc.pid, name))
@@ -122,8 +129,10 @@ def run_freefem(
                     timed_out = True
                     pid, status, usage = _kill(proc)
                     break
-                # often at first: a short script (a tiny one ends within 0.1 s) must be seen running
-                time.sleep(0.002 if time.perf_counter() - t0 < 1.0 else 0.02)
+                # often at first, a short script (a tiny one ends within 0.1 s) must be seen running;
+                # then seldom: each look costs the CPU a worker beside this one solves on
+                time.sleep(pause)
+                pause = min(1.5 * pause, POLL_MAX_S)
         except BaseException:
             with contextlib.suppress(ChildProcessError):  # already reaped
                 _kill(proc)
@@ -140,17 +149,21 @@ def run_freefem(
     )
 
 
-def _vm_hwm_kb(pid: int, name: str) -> int:
+def _vm_hwm_kb(pid: int, name: bytes) -> int:
     """A running process's peak resident memory (kB) once it runs ``name``; 0 when unknown
     (not yet exec'd, gone, or no ``/proc``)."""
     try:
-        text = Path(f"/proc/{pid}/status").read_text()
+        with open(f"/proc/{pid}/status", "rb") as f:
+            text = f.read()
     except OSError:
         return 0
-    fields = dict(line.split(":", 1) for line in text.splitlines() if ":" in line)
-    if fields.get("Name", "").strip() != name or "VmHWM" not in fields:
+    # "Name:\tFreeFem++\n" is the first line; VmHWM's value is in kB
+    if not text.startswith(b"Name:\t" + name + b"\n"):
         return 0
-    return int(fields["VmHWM"].split()[0])
+    at = text.find(b"\nVmHWM:")
+    if at < 0:
+        return 0
+    return int(text[at + 7 : text.index(b"\n", at + 1)].split()[0])
 
 
 def log_tail(path: str | os.PathLike[str], lines: int = LOG_TAIL_LINES) -> str:

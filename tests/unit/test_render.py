@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import os
 import shutil
+import time
 from pathlib import Path
 
 import pytest
@@ -107,6 +109,17 @@ def test_user_templates_override_packaged(tmp_path):
     (tmp_path / "linear.edp").write_text('{% extends "base.edp" %}{% block material %}// mine{% endblock %}')
     text = linear_script(templates=tmp_path, mu=34.0, nu=0.49)
     assert "// mine" in text and "gmshload3" in text  # base.edp still comes from the package
+
+
+def test_an_edited_user_template_is_rendered_anew(tmp_path):
+    # the environment is kept for the process's life: its loader must still see the edit
+    mine = tmp_path / "linear.edp"
+    mine.write_text('{% extends "base.edp" %}{% block material %}// first{% endblock %}')
+    assert "// first" in linear_script(templates=tmp_path, mu=34.0, nu=0.49)
+    mine.write_text('{% extends "base.edp" %}{% block material %}// second{% endblock %}')
+    os.utime(mine, (time.time() + 5, time.time() + 5))  # a later mtime, whatever the clock's grain
+    text = linear_script(templates=tmp_path, mu=34.0, nu=0.49)
+    assert "// second" in text and "// first" not in text
 
 
 @pytest.mark.parametrize("name", list(_regenerate_module().CASES))
