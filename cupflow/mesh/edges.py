@@ -231,8 +231,9 @@ def write_msh(
     tref: np.ndarray,
     tris: np.ndarray,
     fref: np.ndarray,
-) -> None:
-    """ASCII MSH 2.2 with the labels as physical and elementary tags (what FreeFEM reads)."""
+) -> int:
+    """ASCII MSH 2.2 with the labels as physical and elementary tags (what FreeFEM reads): only the
+    points the elements use, renumbered.  Returns how many points it wrote."""
     used = np.unique(np.concatenate([tets.ravel(), tris.ravel()]))
     renum = np.full(len(points), -1, dtype=np.int64)
     renum[used] = np.arange(len(used))
@@ -244,6 +245,7 @@ def write_msh(
         points[used], cells, cell_data={"gmsh:physical": tags, "gmsh:geometrical": tags}, field_data=names
     )
     meshio.write(path, mesh, file_format="gmsh22", binary=False)
+    return len(used)
 
 
 def adapt_to_edges(

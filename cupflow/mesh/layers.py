@@ -80,12 +80,11 @@ def build_layered_cup_mesh(
     faces, labels = _boundary(points, tets, kind, dims.H)
     body = tets[kind == BODY]
     Path(out_path).parent.mkdir(parents=True, exist_ok=True)
-    # only the points the body uses are written (write_msh renumbers them)
-    write_msh(out_path, points, body, np.full(len(body), VOLUMES["body"]), faces, labels)
+    nodes = write_msh(out_path, points, body, np.full(len(body), VOLUMES["body"]), faces, labels)
     return MeshInfo(
         path=str(out_path),
         h=h,
-        nodes=len(np.unique(body)),
+        nodes=nodes,
         tetrahedra=len(body),
         triangles=len(faces),
         seconds=time.perf_counter() - t0,
