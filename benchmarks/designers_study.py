@@ -11,6 +11,8 @@ Four results files of the same designs (workflows/paper.toml), each read by cupf
 * ``--production``: the reference's best designs at the hyperelastic production setting;
 * ``--study`` (optional): a run of the designer's study (``cupflow sweep workflows/paper.toml``),
   whose production top 10 is checked against the true one;
+* ``--floors FILE [FILE ...]`` alone: only each file's production designs against their floors;
+* ``--compare A B`` alone: only two runs' production stages side by side (see ``compare_table``);
 * ``--replay FILE`` (optional): copy the three inputs' cases into FILE (a new file) and run the
   designer's study (``cupflow.study.stages.run_stages`` with its defaults) on it with a solver
   that refuses to solve: the stages then pick their designs from the stored cases, and the run
@@ -89,6 +91,52 @@ def floor_table(paths: list[Path], load: float) -> None:
     )
 
 
+def production_rows(path: Path, load: float) -> pd.DataFrame:
+    """One row a production design of ``path`` (hyperelastic, anisotropic mesh, at ``load``), with
+    the counts and times of its FreeFEM run from its extras."""
+    df = read_results(path)
+    sel = df[(df["fidelity"] == "hyperelastic") & (df["edge_mesh"] == "aniso") & np.isclose(df["p_in_kPa"], load)]
+    sel = sel.drop_duplicates("design")
+    extras = [json.loads(e) if e else {} for e in sel["extras"]]
+    out = sel[["design", "wall_s", "mesh_s"]].reset_index(drop=True)
+    for key in ("factorisations", "factorise_s", "precon_solves", "precon_s", "tangents"):
+        out[key] = [float(e.get(key, np.nan)) for e in extras]
+    return out.set_index("design")
+
+
+def compare_table(a: Path, b: Path, load: float) -> None:
+    """The production designs of two runs side by side, in two groups: those whose number of
+    factorisations is the same in both runs, and those where it differs.  For each group the sums
+    of the walls, the meshing, the factorisations' and the preconditioner solves' time, and the
+    mean time a preconditioner solve took: what tells a change of method from the machine's hour."""
+    ra, rb = production_rows(a, load), production_rows(b, load)
+    both = ra.merge(rb, left_index=True, right_index=True, suffixes=("_a", "_b"))
+    if both.empty:
+        print(f"no production design at {load:g} kPa in both {a.name} and {b.name}")
+        return
+    print(f"production designs at {load:g} kPa in both runs: {len(both)} (a = {a}, b = {b})")
+    for d, r in both.iterrows():
+        print(
+            f"  {d:28s} wall {r['wall_s_a']:7.1f} / {r['wall_s_b']:7.1f} s  factorisations "
+            f"{r['factorisations_a']:.0f} / {r['factorisations_b']:.0f}  preconditioner solves "
+            f"{r['precon_solves_a']:.0f} / {r['precon_solves_b']:.0f}"
+        )
+    same = both["factorisations_a"] == both["factorisations_b"]
+    for name, grp in (("the same factorisations", both[same]), ("other factorisations", both[~same])):
+        if grp.empty:
+            continue
+        per_a = grp["precon_s_a"].sum() / grp["precon_solves_a"].sum()
+        per_b = grp["precon_s_b"].sum() / grp["precon_solves_b"].sum()
+        print(
+            f"  {name} ({len(grp)} designs), a / b: wall {grp['wall_s_a'].sum():.0f} / "
+            f"{grp['wall_s_b'].sum():.0f} s, meshing {grp['mesh_s_a'].sum():.0f} / "
+            f"{grp['mesh_s_b'].sum():.0f} s, factorisations {grp['factorise_s_a'].sum():.0f} / "
+            f"{grp['factorise_s_b'].sum():.0f} s, preconditioner solves {grp['precon_solves_a'].sum():.0f} / "
+            f"{grp['precon_solves_b'].sum():.0f} in {grp['precon_s_a'].sum():.0f} / {grp['precon_s_b'].sum():.0f} s "
+            f"({per_a:.2f} / {per_b:.2f} s a solve)"
+        )
+
+
 def refuse(design, loads, **kwargs):
     """The replay's solver: every case the designer's study needs must be stored already."""
     raise RuntimeError(f"the replay needed a case that is not stored: {design.label()} at {loads} kPa")
@@ -126,15 +174,29 @@ def replay(path: Path, sources: list[Path]) -> tuple[Path, set[str]]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--screening", type=Path, required=True)
-    ap.add_argument("--reference", type=Path, required=True)
-    ap.add_argument("--production", type=Path, required=True, nargs="+")
+    ap.add_argument("--screening", type=Path)
+    ap.add_argument("--reference", type=Path)
+    ap.add_argument("--production", type=Path, nargs="+")
     ap.add_argument("--study", type=Path, default=None)
     ap.add_argument("--replay", type=Path, default=None, help="a new file to replay the designer's study in")
     ap.add_argument("--load", type=float, default=16.0)
     ap.add_argument("--top", type=int, default=10)
+    ap.add_argument(
+        "--floors", type=Path, nargs="+", default=None, help="only these files' production designs against their floors"
+    )
+    ap.add_argument(
+        "--compare", type=Path, nargs=2, metavar=("A", "B"), help="only two runs' production stages side by side"
+    )
     args = ap.parse_args(argv)
     top = args.top
+    if args.floors or args.compare:
+        if args.floors:
+            floor_table(args.floors, args.load)
+        if args.compare:
+            compare_table(*args.compare, args.load)
+        return 0
+    if args.screening is None or args.reference is None or not args.production:
+        ap.error("--screening, --reference and --production are needed (or --floors / --compare alone)")
 
     lin = ranked(args.screening, args.load, fidelity="linear")
     ref = ranked(args.reference, args.load, fidelity="hyperelastic", edge_mesh="iso", mesh_size=2.0)
