@@ -38,6 +38,13 @@ PLUGIN_DIRS = ("/usr/lib/freefem++", "/usr/lib/x86_64-linux-gnu/freefem++", "/us
 _VERSION_RE = re.compile(r"FreeFem\+\+\s*-?\s*v(?:ersion)?\s*([0-9][0-9.]*)", re.IGNORECASE)
 
 
+#: the thread counts of every library a FreeFEM child runs, each set to 1: workers run side by
+#: side, one a core.  SCOTCH 7 (MUMPS's ordering, and the block low-rank factors' grouping)
+#: otherwise starts a thread a core, and its threads' order of arrival changed the factors from
+#: run to run: the same script gave other rounding, GMRES paths and refactorisations.
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "SCOTCH_PTHREAD_NUMBER")
+
+
 @dataclass(frozen=True)
 class FreeFem:
     """A usable FreeFEM: the binary, its version and its plugin folder."""
@@ -57,7 +64,7 @@ class FreeFem:
         if old:
             parts.append(old)
         env["FF_LOADPATH"] = ";".join(parts)  # FreeFEM splits its search path on ";"
-        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        for var in THREAD_VARS:
             env[var] = "1"
         return env
 

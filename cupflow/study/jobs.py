@@ -18,6 +18,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from cupflow.errors import CupflowError, SpecError
+from cupflow.freefem.tools import THREAD_VARS
 from cupflow.model.design import Design, Substrate
 from cupflow.model.fidelity import Fidelity
 from cupflow.model.ids import PULL_HELD, PULLS, PullSettings, case_id
@@ -32,7 +33,7 @@ from cupflow.store.schema import BEYOND_LIMIT, NOT_ATTACHED, case_record
 Solver = Callable[..., SolveReport | Pull]
 
 #: Set in every worker (and so in FreeFEM): one thread per worker, the pool gives the parallelism.
-THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+THREAD_ENV = dict.fromkeys(THREAD_VARS, "1")
 
 
 #: The parent kills a job that has not answered after ``timeout * GUARD_FACTOR + GUARD_GRACE_S``

@@ -95,6 +95,7 @@ def test_plugin_builds_once_into_its_folder(ff: tools.FreeFem) -> None:
     stamp = so.stat().st_mtime_ns
     assert plugin.ensure() == folder and so.stat().st_mtime_ns == stamp  # no rebuild
     assert str(folder) in ff.env()["FF_LOADPATH"]
+    assert all(ff.env()[v] == "1" for v in tools.THREAD_VARS)
 
 
 def test_plugin_solves_as_mumps_seq_and_reuses_the_analysis(ff: tools.FreeFem, tmp_path: Path) -> None:
@@ -289,3 +290,22 @@ def test_solver_defaults_and_the_ids_they_share() -> None:
     # the same answers (the same factorisation, or refined to 1e-12 |b|): files resume across them
     assert {ids[s] for s in plugin_solvers} == {ids["mumps"]}
     assert ids["umfpack64"] != ids["mumps"]
+
+
+def test_the_production_solver_gives_the_same_bits_run_after_run(tmp_path: Path) -> None:
+    """SCOTCH 7 orders MUMPS's matrix and groups the block low-rank factors' variables, and with
+    a thread a core its threads' order of arrival changed the factors from run to run (design3
+    at 2 mm: four runs of one script, four answers, the first GMRES residual already apart).
+    With one thread (tools.THREAD_VARS) two runs are the same to the bit."""
+    d = preset("design3")
+    mesh = tmp_path / "cup.msh"
+    build_cup_mesh(d, mesh, h=2.0, h_channel=2.0)
+    fid = Fidelity(name="hyperelastic", mesh_size=2.0, solver="mumps-blr-ooc")
+    a, b = (
+        solve_hyperelastic_mesh(mesh, [2.0, 16.0], V0=d.V0, area=d.A, workdir=tmp_path / w, fidelity=fid)
+        for w in ("a", "b")
+    )
+    for ra, rb in zip(a.results, b.results, strict=True):
+        assert ra.ok and rb.ok, (ra.reason, rb.reason)
+        assert (ra.dP_kPa, ra.dV_mm3, ra.residual) == (rb.dP_kPa, rb.dV_mm3, rb.residual)
+    assert a.timings["precon_solves"] == b.timings["precon_solves"]
