@@ -58,21 +58,30 @@ def depth(order: list[str], wanted: list[str]) -> int:
     return max(pos.get(d, len(order) + 1) for d in wanted)
 
 
+def production_rows(path: Path, load: float) -> pd.DataFrame:
+    """One row a production design of ``path`` (hyperelastic, anisotropic mesh, at ``load``), with
+    the counts and times of its FreeFEM run from its extras, and whether the rim fallback solved it."""
+    df = read_results(path)
+    sel = df[(df["fidelity"] == "hyperelastic") & (df["edge_mesh"] == "aniso") & np.isclose(df["p_in_kPa"], load)]
+    sel = sel.drop_duplicates("design")
+    extras = [json.loads(e) if e else {} for e in sel["extras"]]
+    out = sel[["design", "wall_s", "mesh_s"]].reset_index(drop=True)
+    for key in ("factorisations", "factorise_s", "precon_solves", "precon_s"):
+        out[key] = [float(e.get(key, np.nan)) for e in extras]
+    out["fallback"] = ["rim_fallback" in e for e in extras]
+    return out.set_index("design")
+
+
 def floor_table(paths: list[Path], load: float) -> None:
     """Each production design's wall time in its sweep against its floor: its meshing plus one
     factorisation of its mesh (the factorisations' own time over their count, from the extras)."""
     rows = []
     for path in paths:
-        df = read_results(path)
-        sel = df[(df["fidelity"] == "hyperelastic") & (df["edge_mesh"] == "aniso") & np.isclose(df["p_in_kPa"], load)]
-        for _, r in sel.drop_duplicates("design").iterrows():
-            extras = json.loads(r["extras"]) if r["extras"] else {}
-            n, fs = extras.get("factorisations"), extras.get("factorise_s")
-            if not n or fs is None:
+        for d, r in production_rows(path, load).iterrows():
+            if not r["factorisations"] > 0 or np.isnan(r["factorise_s"]):
                 continue
-            floor = float(r["mesh_s"]) + float(fs) / float(n)
-            fallback = "rim_fallback" in extras
-            rows.append((r["design"], float(r["wall_s"]), float(r["mesh_s"]), float(fs) / float(n), floor, fallback))
+            one = r["factorise_s"] / r["factorisations"]
+            rows.append((d, r["wall_s"], r["mesh_s"], one, r["mesh_s"] + one, r["fallback"]))
     if not rows:
         print("no production result with its factorisation time (factorise_s) to set against its floor")
         return
@@ -89,19 +98,6 @@ def floor_table(paths: list[Path], load: float) -> None:
         f"({len(plain)} designs) median {np.median(plain) if len(plain) else float('nan'):.2f}; "
         f"sum of walls over sum of floors {sum(r[1] for r in rows) / sum(r[4] for r in rows):.2f}"
     )
-
-
-def production_rows(path: Path, load: float) -> pd.DataFrame:
-    """One row a production design of ``path`` (hyperelastic, anisotropic mesh, at ``load``), with
-    the counts and times of its FreeFEM run from its extras."""
-    df = read_results(path)
-    sel = df[(df["fidelity"] == "hyperelastic") & (df["edge_mesh"] == "aniso") & np.isclose(df["p_in_kPa"], load)]
-    sel = sel.drop_duplicates("design")
-    extras = [json.loads(e) if e else {} for e in sel["extras"]]
-    out = sel[["design", "wall_s", "mesh_s"]].reset_index(drop=True)
-    for key in ("factorisations", "factorise_s", "precon_solves", "precon_s", "tangents"):
-        out[key] = [float(e.get(key, np.nan)) for e in extras]
-    return out.set_index("design")
 
 
 def compare_table(a: Path, b: Path, load: float) -> None:
