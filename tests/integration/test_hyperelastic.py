@@ -262,8 +262,8 @@ def test_a_cap_on_the_load_square_walks_in_equal_parts_of_p2(block: Path, tmp_pa
     end (the walk of a rim forecast to fold, FORECAST_DP2_MAX)."""
     p = 40.0
     # The jump test compares the compliance of the "channel" volume, which for the block (no
-    # chamber) is only what its loaded end sweeps: with it on, this test failed 4 of 8 runs on
-    # the same mesh, so its ratio sits at the solver's last digits.  It is off here.
+    # chamber) is only what its loaded end sweeps: its ratio sits at the solver's last digits, so
+    # whether it cuts the fourth step is a matter of rounding, not of the walk.  It is off here.
     walk = NewtonOptions(dp_init=p, dp_max=p, dp2_max=500.0, limit_ratio=1e9)
     rep = solve_block(block, p, tmp_path, probes=[CORNER], options=walk)
     steps = rep.record.steps  # type: ignore[attr-defined]
