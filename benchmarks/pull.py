@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from dataclasses import replace
 
 from cupflow import PRESETS
 from cupflow.fidelities.hyperelastic.options import KRYLOV_SIDES, ContactOptions, NewtonOptions
@@ -27,7 +28,7 @@ from cupflow.fidelities.hyperelastic.solve import solve_hyperelastic_mesh
 from cupflow.mesh import build_mesh
 from cupflow.model.design import Substrate
 from cupflow.model.fidelity import resolve_fidelity
-from cupflow.scenarios.pull import pull
+from cupflow.scenarios.pull import PULL_NEWTON, pull
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     fid = resolve_fidelity("hyperelastic", mesh_size=args.mesh_size, substrate=args.substrate)
     sub = Substrate(kind=args.substrate)
-    newton = NewtonOptions(symmetric=False if args.nonsymmetric else None, krylov_side=args.krylov_side)
+    newton = replace(PULL_NEWTON, symmetric=False if args.nonsymmetric else None, krylov_side=args.krylov_side)
     bonded_s: dict[str, float] = {}
     print(f"uniform {args.mesh_size:g} mm, {args.load:g} kPa, {args.substrate} substrate")
     print(

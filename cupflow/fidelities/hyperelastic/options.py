@@ -13,8 +13,9 @@ class NewtonOptions:
     """Newton and load-stepping controls (kPa for pressures)."""
 
     # ||R|| / (||unit load|| * max(|p_in|, |dP|)) at convergence: F has settled to about 1e-8
-    # relative well before (design1, h = 2: 1e-8 at a residual of 1e-6)
-    rtol: float = 1e-7
+    # relative here (design1, h = 2; design3 at production, dP within 4e-9 of its value at 1e-7),
+    # far inside the mesh's error; a tighter tolerance buys a last Newton iteration at most loads
+    rtol: float = 1e-6
     vtol: float = 1e-10  # |Boyle residual| / V0 at convergence
     max_iterations: int = 30  # per load step, Newton and Broyden steps together
     dp_init: float = 4.0  # first load step (kPa)
