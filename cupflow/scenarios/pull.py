@@ -40,10 +40,11 @@ DIRECTIONS: dict[str, tuple[float, float, float]] = {"normal": (0.0, 0.0, 1.0), 
 DEFAULT_MAX_MM = 5.0
 DEFAULT_STEP_MM = 0.01
 
-#: The pull's Newton options: a tolerance ten times the bonded solve's (rtol 1e-7).  Its contact
-#: passes set each point's state from the converged gaps and forces, and a walk whose states
-#: change at every step carries each state's error into the next (the soft shear moves by
-#: several per cent with rounding, docs/model.md); the bonded solve's 1e-6 is not measured on it.
+#: The pull's Newton options: a tolerance ten times tighter than the bonded solve's (rtol
+#: 1e-7).  Its contact passes set each point's state from the converged gaps and forces, and a
+#: walk whose states change at every step carries each state's error into the next (the soft
+#: shear moves by several per cent with rounding, docs/model.md); the bonded solve's 1e-6 is
+#: not measured on it.
 PULL_NEWTON = NewtonOptions(rtol=1e-7)
 
 #: The largest press (N) before the actuation, a bound on the input only: design1's chamber

@@ -14,7 +14,7 @@ class NewtonOptions:
 
     # ||R|| / (||unit load|| * max(|p_in|, |dP|)) at convergence: F has settled to about 1e-8
     # relative here (design1, h = 2; design3 at production, dP within 4e-9 of its value at 1e-7),
-    # far inside the mesh's error; a tighter tolerance buys a last Newton iteration at most loads
+    # far inside the mesh's error; a tighter one costs one more Newton iteration at most loads
     rtol: float = 1e-6
     vtol: float = 1e-10  # |Boyle residual| / V0 at convergence
     max_iterations: int = 30  # per load step, Newton and Broyden steps together
