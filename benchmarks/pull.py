@@ -23,12 +23,12 @@ import time
 from dataclasses import replace
 
 from cupflow import PRESETS
-from cupflow.fidelities.hyperelastic.options import KRYLOV_SIDES, ContactOptions, NewtonOptions
+from cupflow.fidelities.hyperelastic.options import KRYLOV_SIDES, PULL_NEWTON, ContactOptions, NewtonOptions
 from cupflow.fidelities.hyperelastic.solve import solve_hyperelastic_mesh
 from cupflow.mesh import build_mesh
 from cupflow.model.design import Substrate
 from cupflow.model.fidelity import resolve_fidelity
-from cupflow.scenarios.pull import PULL_NEWTON, pull
+from cupflow.scenarios.pull import pull
 
 
 def main(argv: list[str] | None = None) -> int:

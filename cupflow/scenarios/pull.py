@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from cupflow.errors import DesignError
-from cupflow.fidelities.hyperelastic.options import DEFAULT_MU, ContactOptions, NewtonOptions, PullPath
+from cupflow.fidelities.hyperelastic.options import DEFAULT_MU, PULL_NEWTON, ContactOptions, NewtonOptions, PullPath
 from cupflow.fidelities.hyperelastic.solve import run_pull
 from cupflow.freefem import render
 from cupflow.freefem.runner import Workdir
@@ -39,13 +39,6 @@ DIRECTIONS: dict[str, tuple[float, float, float]] = {"normal": (0.0, 0.0, 1.0), 
 #: 0.1 mm (docs/model.md, "Contact, seal and pull-off").
 DEFAULT_MAX_MM = 5.0
 DEFAULT_STEP_MM = 0.01
-
-#: The pull's Newton options: a tolerance ten times tighter than the bonded solve's (rtol
-#: 1e-7).  Its contact passes set each point's state from the converged gaps and forces, and a
-#: walk whose states change at every step carries each state's error into the next (the soft
-#: shear moves by several per cent with rounding, docs/model.md); the bonded solve's 1e-6 is
-#: not measured on it.
-PULL_NEWTON = NewtonOptions(rtol=1e-7)
 
 #: The largest press (N) before the actuation, a bound on the input only: design1's chamber
 #: closes at a tenth of it on the 2 mm mesh (docs/model.md, "The press"), and the press's own

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from references import read_msh22
 
-from cupflow.fidelities.hyperelastic.options import ContactOptions, NewtonOptions, PullPath
+from cupflow.fidelities.hyperelastic.options import PULL_NEWTON, ContactOptions, NewtonOptions, PullPath
 from cupflow.fidelities.hyperelastic.solve import solve_hyperelastic_mesh
 from cupflow.mesh import build_mesh
 from cupflow.mesh.blocks import build_block_mesh, build_piston_mesh, build_ring_mesh, build_stack_mesh
@@ -29,7 +29,7 @@ from cupflow.model.material import P0_KPA, Material
 
 pytestmark = pytest.mark.freefem
 
-PULL_OPTIONS = NewtonOptions()  # what run_pull solves with by default: the symmetric storage
+PULL_OPTIONS = PULL_NEWTON  # what run_pull solves with by default: the symmetric storage
 
 
 def _fid(h: float) -> Fidelity:

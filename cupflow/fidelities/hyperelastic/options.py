@@ -229,6 +229,14 @@ class ContactOptions:
         _check_number("contact pass_loosen", self.pass_loosen, low=1.0, strict=False)
 
 
+#: A pull's Newton options (run_pull's, and so cupflow.scenarios.pull's): a tolerance ten times
+#: tighter than the bonded solve's (rtol 1e-7).  Its contact passes set each point's state from
+#: the converged gaps and forces, and a walk whose states change at every step carries each
+#: state's error into the next (the soft shear moves by several per cent with rounding,
+#: docs/model.md); the bonded solve's 1e-6 is not measured on it.
+PULL_NEWTON = NewtonOptions(rtol=1e-7)
+
+
 @dataclass(frozen=True)
 class PullPath:
     """How a pull moves the mount (the top plane, held rigid) from the actuated state: along

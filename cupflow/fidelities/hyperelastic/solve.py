@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING, Any
 from cupflow.errors import MeshError, SolveError
 from cupflow.fidelities.hyperelastic import fold
 from cupflow.fidelities.hyperelastic.context import positive, render_hyperelastic
-from cupflow.fidelities.hyperelastic.options import SOLVER_COUNTS, ContactOptions, NewtonOptions, PullPath
+from cupflow.fidelities.hyperelastic.options import PULL_NEWTON, SOLVER_COUNTS, ContactOptions, NewtonOptions, PullPath
 from cupflow.fidelities.hyperelastic.parse import RunRecord, load_results, parse_result
 from cupflow.freefem import plugin, render, tools
 from cupflow.freefem.render import RESULT_FILE
@@ -473,13 +473,13 @@ def run_pull(
     templates: str | os.PathLike[str] | None,
     timeout: float | None,
     t0: float,
-    options: NewtonOptions = NewtonOptions(),
+    options: NewtonOptions = PULL_NEWTON,
 ) -> SolveReport:
     """Actuate the design on the mesh in ``wd`` to ``load`` with its base in contact, then pull
     (``report.record.pull``).  An actuation a folding rim stops (:data:`FOLD_CODES`) is run
     again, pull and all, on the coarser rim of ``fidelity.rim_fallback``.
 
-    ``options``: by default the bonded solve's symmetric storage.  The contact's own terms are
+    ``options``: by default :data:`PULL_NEWTON`, the bonded solve's symmetric storage.  The contact's own terms are
     symmetric (a slipping point's friction is frozen, cupflow_yeoh), but with the base free the
     follower pressure's stiffness is not, at the chamber's rim: the lower triangle leaves that
     part out, which slows Newton without moving its answer.  ``NewtonOptions(symmetric=False)``
